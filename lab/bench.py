@@ -1,0 +1,63 @@
+"""`lab bench`: median cost of each stage of the control loop and the steps per second it allows.
+
+Components are timed on the snapshots of a seeded random walk (so images change as in a run), in blocks
+of calls; each figure is the median over blocks of the mean cost per call, in microseconds. One core.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from lab.config import load_scenario
+from lab.experiments.random_walk import RandomWalk
+from lab.sim import Simulation, seeded
+
+
+def _median_us(fn: Callable[[int], object], repeats: int, block: int = 50) -> float:
+    """Median over blocks of the mean cost of fn(i) in microseconds."""
+    for i in range(min(block, repeats)):  # warm up
+        fn(i)
+    means = []
+    i = 0
+    while i < repeats:
+        n = min(block, repeats - i)
+        t0 = time.perf_counter()
+        for j in range(i, i + n):
+            fn(j)
+        means.append((time.perf_counter() - t0) / n * 1e6)
+        i += n
+    return float(np.median(means))
+
+
+def bench(repeats: int = 2000, scenario: str = "random-walk", ch3_scenario: str = "pca-goal") -> dict:
+    sc = load_scenario(scenario)
+    sim = Simulation(sc, seed=0)
+    walk = RandomWalk(sc.walk, seeded(1, 1)[0])
+    sim.reset()
+    snaps = [sim.world.step(walk.act()) for _ in range(min(repeats, 500))]
+    senses = sim.senses
+    out: dict[str, float] = {}
+    out["physics_step_us"] = _median_us(lambda i: sim.world.step(walk.act()), repeats)
+    for cam in senses.cameras:
+        out[f"{cam}_render_us"] = _median_us(lambda i, c=cam: senses.cameras[c].render(snaps[i % len(snaps)]),
+                                             repeats)
+        images = [senses.cameras[cam].render(s).copy() for s in snaps[:100]]
+        det = senses.detectors[cam]
+        out[f"{cam}_features_us"] = _median_us(lambda i, d=det, im=images: d.detect(im[i % len(im)]), repeats)
+    sim.reset()
+    out["full_loop_us"] = _median_us(lambda i: sim.step(walk.act()), repeats)
+    # chapter 3: one perspective camera (65 deg), ball and goal, no omni camera
+    sc3 = load_scenario(ch3_scenario, ["ball.enabled=true"])
+    sim3 = Simulation(sc3, seed=0)
+    sim3.reset()
+    out["ch3_loop_us"] = _median_us(lambda i: sim3.step(walk.act()), repeats)
+    bound = out["physics_step_us"] + sum(out[f"{c}_render_us"] + out[f"{c}_features_us"] for c in senses.cameras)
+    result = {k: round(v, 1) for k, v in out.items()}
+    result["steps_per_s_full"] = round(1e6 / out["full_loop_us"])
+    result["steps_per_s_ch3"] = round(1e6 / out["ch3_loop_us"])
+    result["component_bound_steps_per_s"] = round(1e6 / bound)
+    result["full_over_bound"] = round(result["steps_per_s_full"] / result["component_bound_steps_per_s"], 3)
+    return result

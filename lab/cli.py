@@ -1,0 +1,257 @@
+"""The `lab` command line: list scenarios, run one headless, measure throughput, serve the dashboard."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from lab.errors import UserError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _seed_range(text: str) -> list[int]:
+    try:
+        if "-" in text:
+            a, b = (int(x) for x in text.split("-", 1))
+        else:
+            a = b = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} must look like A-B, e.g. 0-4") from None
+    if a < 0 or b < a:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= A <= B")
+    return list(range(a, b + 1))
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="lab", description="A laboratory for Takahashi (2002): a simulated soccer robot that "
+                "builds its own state spaces (ch. 3) and its own hierarchy of learning modules (ch. 4/5).")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("scenarios", help="list the scenario files with a one-line description each")
+    s.add_argument("--keys", metavar="SCENARIO", help="list every key a scenario accepts, with defaults")
+
+    r = sub.add_parser("run", help="run a scenario headless and write summary.json, metrics.csv and figures")
+    r.add_argument("scenario", help="a name from scenarios/ (see `lab scenarios`) or a path to a .toml file")
+    r.add_argument("--seed", type=_seed, help="seed of the run (default: [run] seed of the scenario)")
+    r.add_argument("--seeds", type=_seed_range, metavar="A-B",
+                   help="run seeds A..B in parallel processes and plot their mean with a band")
+    budget = r.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=_positive_int, help="control steps (step-budgeted scenarios)")
+    budget.add_argument("--trials", type=_positive_int, help="trials (trial-budgeted scenarios)")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scenario value, e.g. --set noise.pixel_sigma=4 (repeatable)")
+    r.add_argument("--out", type=Path, help="output folder (default: runs/SCENARIO-sSEED)")
+    r.add_argument("--record", type=Path, metavar="PATH.rrd", help="also record the run with rerun")
+    r.add_argument("--jobs", type=_positive_int, help="parallel processes for --seeds (default: one per core)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    b = sub.add_parser("bench", help="measure the cost of physics, cameras and features, and steps/s")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--repeats", type=_positive_int, default=2000, help="timed calls per component")
+    b.add_argument("--serve", action="store_true", help="measure the dashboard (a browser connected)")
+
+    v = sub.add_parser("serve", help="serve the live dashboard on http://127.0.0.1:8080")
+    v.add_argument("--scenario", default=None, help="the scenario to start with")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    v.add_argument("--port", type=_positive_int, default=8080, help="port (default 8080)")
+    v.add_argument("--record", type=Path, metavar="PATH.rrd", help="record the session with rerun")
+    v.add_argument("--seed", type=_seed, default=None, help="seed of the session")
+    return p
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from lab.config import common_sections, field_docs, load_scenario, scenario_files
+    from lab.experiments import experiment_sections
+
+    if args.keys:
+        sc = load_scenario(args.keys)
+        sections = {**common_sections(), **experiment_sections(sc.scenario.kind)}
+        for name, cls in sections.items():
+            print(f"[{name}]  {(cls.__doc__ or '').strip().splitlines()[0]}")
+            for key, _default, allowed, doc in field_docs(cls):
+                value = getattr(sc.sections[name], key)
+                print(f"  {key} = {json.dumps(value) if not isinstance(value, tuple) else list(value)}"
+                      f"  # {doc} ({allowed})")
+        return 0
+    files = scenario_files()
+    width = max((len(f.stem) for f in files), default=0)
+    for f in files:
+        try:
+            desc = load_scenario(f).scenario.description
+        except UserError as e:
+            desc = f"(invalid: {e})"
+        print(f"{f.stem:<{width}}  {desc}")
+    return 0
+
+
+def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, record: Path | None) -> dict:
+    """Run one seed of a scenario in this process and write its summary.json."""
+    from lab.config import load_scenario
+    from lab.experiments import experiment
+    from lab.experiments.base import RunContext, write_json
+
+    scenario = load_scenario(name, overrides)
+    module = experiment(scenario.scenario.kind)
+    out.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if record is not None:
+        from lab.record import FileRecorder
+
+        recorder = FileRecorder(record, scenario)
+    ctx = RunContext(out, progress=progress and scenario.run.progress, recorder=recorder)
+    t0 = time.perf_counter()
+    try:
+        summary = module.run(scenario, ctx)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    summary = {"scenario": scenario.name, "seed": scenario.run.seed, **summary,
+               "wall_s": round(time.perf_counter() - t0, 3)}
+    if record is not None:
+        summary["recording"] = str(record)
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from lab.config import load_scenario
+    from lab.experiments import experiment
+
+    scenario = load_scenario(args.scenario, args.overrides)  # validates before any work starts
+    module = experiment(scenario.scenario.kind)
+    budget = getattr(module, "BUDGET", "steps")
+    overrides = list(args.overrides)
+    if args.steps is not None:
+        if budget != "steps":
+            raise UserError(f"lab run {scenario.name}: --steps does not apply; this scenario is bounded by "
+                            f"--trials")
+        overrides.append(f"run.steps={args.steps}")
+    if args.trials is not None:
+        if budget != "trials":
+            raise UserError(f"lab run {scenario.name}: --trials does not apply; this scenario is bounded by "
+                            f"--steps")
+        overrides.append(f"run.trials={args.trials}")
+    if args.seed is not None and args.seeds is not None:
+        raise UserError("lab run: give --seed or --seeds, not both")
+    if args.seeds is None or len(args.seeds) == 1:
+        seed = args.seeds[0] if args.seeds else args.seed
+        if seed is not None:
+            overrides.append(f"run.seed={seed}")
+        seed = scenario.run.seed if seed is None else seed
+        out = args.out or Path("runs") / f"{scenario.name}-s{seed}"
+        summary = _run_one(str(scenario.path), overrides, out, not args.no_progress, args.record)
+        _print_summary(summary, out)
+        return 0
+    if args.record is not None:
+        raise UserError("lab run: --record records one seed; use --seed with --record")
+    out = args.out or Path("runs") / f"{scenario.name}-s{args.seeds[0]}-{args.seeds[-1]}"
+    jobs = args.jobs or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=min(jobs, len(args.seeds))) as pool:
+        futures = [pool.submit(_run_one, str(scenario.path), overrides + [f"run.seed={s}"], out / f"seed-{s}",
+                               False, None) for s in args.seeds]
+        summaries = []
+        from tqdm import tqdm
+
+        for f in tqdm(futures, desc=f"{scenario.name} seeds {args.seeds[0]}-{args.seeds[-1]}", unit="seed",
+                      disable=args.no_progress):
+            summaries.append(f.result())
+    from lab.experiments.base import RunContext, write_json
+
+    ctx = RunContext(out, progress=False)
+    agg = getattr(module, "aggregate", None)
+    combined = agg(summaries, ctx) if agg else _mean_summary(summaries)
+    combined = {"scenario": scenario.name, **combined, "seeds": summaries,
+                "wall_s": round(time.perf_counter() - t0, 3)}
+    write_json(out / "summary.json", combined)
+    _print_summary(combined, out)
+    return 0
+
+
+def _mean_summary(summaries: list[dict]) -> dict:
+    """Means of the numeric top-level keys over seeds."""
+    import numpy as np
+
+    out = {}
+    for k in summaries[0]:
+        vals = [s.get(k) for s in summaries]
+        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in vals):
+            out[k] = float(np.mean(vals))
+    return out
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    short = {k: v for k, v in summary.items() if not isinstance(v, (dict, list))}
+    print(json.dumps(short, indent=None))
+    print(f"wrote {out}/summary.json, metrics.csv and figures")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.serve:
+        from lab.server.bench import bench_serve
+
+        result = bench_serve()
+    else:
+        from lab.bench import bench
+
+        result = bench(repeats=args.repeats)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:32s} {v}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from lab.server.app import serve
+
+    return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve}[
+            args.command](args)
+    except UserError as e:
+        sys.stderr.write(f"lab: error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("lab: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+"""The Gymnasium environment and the benchmark's output."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import lab  # noqa: F401  (registers lab/Soccer-v0)
+
+
+@pytest.mark.parametrize("observation, actions", [("ch4", "torques"), ("ch5", "primitives")])
+def test_env_passes_the_gymnasium_checker(observation, actions):
+    env = gym.make("lab/Soccer-v0", scenario="random-walk", observation=observation, actions=actions,
+                   render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+
+
+def test_ch3_observation_and_shooting_reward():
+    env = gym.make("lab/Soccer-v0", scenario="pca-goal", observation="ch3", actions="primitives",
+                   overrides=("ball.enabled=true", "task.kind=shoot", "pca.samples=200"))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (5,)
+    _, r, *_ = env.step(1)
+    assert r == pytest.approx(-0.1)
+
+
+def test_bench_json_has_every_key(lab_cmd):
+    proc = lab_cmd("bench", "--json", "--repeats", "20")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    for key in ("physics_step_us", "perspective_render_us", "omni_render_us", "perspective_features_us",
+                "omni_features_us", "full_loop_us", "steps_per_s_full", "steps_per_s_ch3",
+                "component_bound_steps_per_s"):
+        assert key in out and out[key] > 0

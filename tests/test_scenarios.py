@@ -1,0 +1,36 @@
+"""Every scenario of this stage runs end to end with a tiny budget and writes its outputs."""
+
+from __future__ import annotations
+
+import json
+
+
+def test_random_walk_writes_summary_metrics_and_figures(lab_cmd, tmp_path):
+    proc = lab_cmd("run", "random-walk", "--steps", "40", "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 40 and summary["wall_s"] > 0
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 41 and "perspective_goal_x" in rows[0] and "omni_ball_seen" in rows[0]
+    assert (tmp_path / "trajectory.png").stat().st_size > 1000
+    assert (tmp_path / "cameras.png").stat().st_size > 1000
+
+
+def test_pca_goal_finds_size_as_the_first_component(lab_cmd, tmp_path):
+    proc = lab_cmd("run", "pca-goal", "--set", "pca.samples=400", "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    ratios = s["contribution_ratio_pct"]
+    assert abs(sum(ratios) - 100) < 0.1 and ratios == sorted(ratios, reverse=True)
+    assert 40 < ratios[0] < 65  # the thesis: 52 %
+    # Table 3.1: PC1 ~ size, its largest weights are area and the two second moments (then y)
+    assert {"area", "mu20", "mu02"} <= set(s["pc1_largest_weights"])
+    assert (tmp_path / "contribution_ratio.png").exists() and (tmp_path / "weights.png").exists()
+
+
+def test_approach_controller_reaches_the_ball(lab_cmd, tmp_path):
+    proc = lab_cmd("run", "approach", "--trials", "4", "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["success_rate"] >= 0.75
+    assert len((tmp_path / "metrics.csv").read_text().splitlines()) == 5
