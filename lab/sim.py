@@ -6,6 +6,7 @@ Learners never hold a Simulation: the run loop steps it and hands them percepts.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,8 @@ class Simulation:
                              goal_color=s.field.goal_color, with_ball=s.ball.enabled) if sense else None
         self.task = make_task(s.task, s.field)
         self.percept: Percept | None = None
+        # for reach tasks: decides from a percept whether the target situation is reached (set by the agent)
+        self.is_reached: Callable[[Percept], bool] | None = None
 
     @property
     def snapshot(self) -> WorldSnapshot:
@@ -59,10 +62,12 @@ class Simulation:
             self.percept = self.senses.observe(snap)
         return Step(snap, self.percept, Outcome(0.0, False))
 
-    def step(self, torques: np.ndarray | tuple[float, float], reached: bool = False) -> Step:
+    def step(self, torques: np.ndarray | tuple[float, float]) -> Step:
+        """One control period: physics, then the cameras and features, then the task's verdict."""
         snap = self.world.step(torques)
         if self.senses is not None:
             self.percept = self.senses.observe(snap)
+        reached = self.is_reached is not None and self.percept is not None and self.is_reached(self.percept)
         return Step(snap, self.percept, self.task.evaluate(snap, reached))
 
     def request(self, command: object) -> None:

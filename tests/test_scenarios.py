@@ -34,3 +34,26 @@ def test_approach_controller_reaches_the_ball(lab_cmd, tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["success_rate"] >= 0.75
     assert len((tmp_path / "metrics.csv").read_text().splitlines()) == 5
+
+
+def test_scripted_agents_follow_the_agent_protocol():
+    import numpy as np
+
+    from lab.agent import Agent, run_trial
+    from lab.config import load_scenario
+    from lab.experiments import approach, random_walk
+    from lab.sim import Simulation
+
+    sc = load_scenario("approach")
+    sim = Simulation(sc)
+    sim.is_reached = approach.reached_fn(sc, sim)
+    agent = approach.make_agent(sc, np.random.default_rng(0))
+    assert isinstance(agent, Agent)
+    step, n = run_trial(sim, agent, max_steps=2000)
+    assert step.outcome.result == "reached" and 0 < n < 2000
+    walk = random_walk.make_agent(load_scenario("random-walk"), np.random.default_rng(0))
+    assert isinstance(walk, Agent)
+    state = walk.save()
+    a = [walk.act().copy() for _ in range(50)]
+    walk.restore(state)
+    assert np.array_equal(a, [walk.act().copy() for _ in range(50)])

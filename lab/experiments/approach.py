@@ -11,11 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lab.agent import run_trial
 from lab.config import Scenario, param
 from lab.experiments.base import RunContext, draw_field, pyplot, save_figure, write_csv
 from lab.sense.features import centroid
 from lab.sense.senses import Percept
-from lab.sim import Simulation
+from lab.sim import Simulation, Step
 
 BUDGET = "trials"
 
@@ -50,30 +51,73 @@ def controller(percept: Percept, cfg: ApproachConfig) -> np.ndarray:
     return np.clip(np.array([cfg.forward + steer, cfg.forward - steer]), -1, 1)
 
 
+class Approach:
+    """The controller as an :class:`~lab.agent.Agent` (it does not learn)."""
+
+    name = "approach"
+
+    def __init__(self, cfg: ApproachConfig):
+        self.cfg = cfg
+        self.torques = np.zeros(2)
+
+    def begin_trial(self, step: Step) -> None:
+        self.torques = np.zeros(2)
+
+    def act(self, step: Step) -> np.ndarray:
+        self.torques = controller(step.percept, self.cfg)
+        return self.torques
+
+    def end_trial(self, step: Step) -> None:
+        pass
+
+    def snapshot(self) -> dict:
+        return {"torques": tuple(self.torques.tolist()), "target": self.cfg.target}
+
+    def handle(self, command: object) -> bool:
+        return False
+
+    def save(self) -> dict:
+        return {}
+
+    def restore(self, state: dict) -> None:
+        pass
+
+
+def make_agent(scenario: Scenario, rng: np.random.Generator) -> Approach:
+    return Approach(scenario.approach)
+
+
+def reached_fn(scenario: Scenario, sim: Simulation):
+    """Reached when the robot touches the ball (or its front reaches the goal line)."""
+    cfg = scenario.approach
+    hx, front = scenario.field.length / 2, scenario.robot.length / 2
+
+    def reached(percept: Percept) -> bool:
+        s = sim.snapshot
+        if cfg.target == "ball":
+            return "touch" in s.events
+        return s.robot.x + front * np.cos(s.robot.heading) >= hx - 0.05
+
+    return reached
+
+
 def run(scenario: Scenario, ctx: RunContext) -> dict:
     cfg = scenario.approach
     sim = Simulation(scenario)
+    sim.is_reached = reached_fn(scenario, sim)
+    agent = make_agent(scenario, np.random.default_rng(scenario.run.seed))
     trials = scenario.run.trials
     rows, paths = [], []
-    hx = scenario.field.length / 2
-    front = scenario.robot.length / 2
     with ctx.bar(trials, scenario.name, unit="trial") as bar:
         for trial in range(trials):
-            st = sim.reset()
-            path = [(st.snapshot.robot.x, st.snapshot.robot.y)]
-            result, steps = "timeout", 0
-            while True:
-                st = sim.step(controller(st.percept, cfg))
+            path: list[tuple[float, float]] = []
+
+            def on_step(st: Step, trial: int, path=path) -> None:
                 ctx.record(st, trial)
-                steps += 1
-                r = st.snapshot.robot
-                path.append((r.x, r.y))
-                if cfg.target == "ball" and "touch" in st.snapshot.events:
-                    result = "reached"
-                elif cfg.target == "goal" and r.x + front * np.cos(r.heading) >= hx - 0.05:
-                    result = "reached"
-                if result == "reached" or st.outcome.done:
-                    break
+                path.append((st.snapshot.robot.x, st.snapshot.robot.y))
+
+            st, steps = run_trial(sim, agent, trial, on_step=on_step)
+            result = st.outcome.result
             rows.append({"trial": trial, "result": result, "steps": steps, "time_s": st.snapshot.time})
             paths.append(np.array(path))
             ctx.event(f"trial {trial}: {result} after {steps} steps")

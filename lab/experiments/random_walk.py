@@ -14,7 +14,7 @@ import numpy as np
 from lab.config import Scenario, param
 from lab.experiments.base import RunContext, draw_field, pyplot, save_figure, write_csv
 from lab.sense.features import centroid
-from lab.sim import Simulation, seeded
+from lab.sim import Simulation, Step, seeded
 
 BUDGET = "steps"
 
@@ -36,27 +36,52 @@ SECTIONS = {"walk": WalkConfig}
 
 
 class RandomWalk:
-    """Random torque pairs held for random durations (seeded)."""
+    """Random torque pairs held for random durations (seeded); an :class:`~lab.agent.Agent`."""
+
+    name = "random-walk"
 
     def __init__(self, cfg: WalkConfig, rng: np.random.Generator):
         self.cfg, self.rng = cfg, rng
         self.left = 0
         self.torques = np.zeros(2)
 
-    def act(self) -> np.ndarray:
+    def act(self, step: Step | None = None) -> np.ndarray:
         if self.left <= 0:
             self.torques = np.clip(self.rng.uniform(-1, 1, 2) + self.cfg.forward_bias, -1, 1)
             self.left = int(self.rng.integers(self.cfg.hold_min, self.cfg.hold_max + 1))
         self.left -= 1
         return self.torques
 
+    def begin_trial(self, step: Step) -> None:
+        self.left = 0
+
+    def end_trial(self, step: Step) -> None:
+        pass
+
+    def snapshot(self) -> dict:
+        return {"torques": tuple(self.torques.tolist()), "hold_left": self.left}
+
+    def handle(self, command: object) -> bool:
+        return False
+
+    def save(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "left": self.left, "torques": self.torques.tolist()}
+
+    def restore(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.left, self.torques = state["left"], np.array(state["torques"])
+
+
+def make_agent(scenario: Scenario, rng: np.random.Generator) -> RandomWalk:
+    return RandomWalk(scenario.walk, rng)
+
 
 def run(scenario: Scenario, ctx: RunContext) -> dict:
     steps = scenario.run.steps
     sim = Simulation(scenario)
     (policy_rng,) = seeded(sim.seed + 1, 1)
-    walk = RandomWalk(scenario.walk, policy_rng)
-    sim.reset()
+    walk = make_agent(scenario, policy_rng)
+    walk.begin_trial(sim.reset())
     rows = []
     frames: dict[int, dict[str, np.ndarray]] = {}
     keep = set(np.linspace(0, steps - 1, 4).astype(int).tolist())

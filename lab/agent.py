@@ -1,0 +1,63 @@
+"""The interface between the run loop and whatever controls the robot (a learner or a script).
+
+Learners never hold the environment (dopamine / acme style): the loop owns the :class:`~lab.sim.Simulation`
+and calls, for each trial::
+
+    step = sim.reset();            agent.begin_trial(step)
+    while not step.outcome.done:   step = sim.step(agent.act(step))
+    agent.end_trial(step)
+
+``act`` receives the result of the previous command (snapshot, percept, reward) -- the place to learn --
+and returns the next wheel torques. The same agent runs headless (``lab run``) and live (``lab serve``).
+Each experiment module provides ``make_agent(scenario, rng) -> Agent``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from lab.sim import Simulation, Step
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the loop needs from a controller."""
+
+    name: str
+
+    def begin_trial(self, step: Step) -> None: ...
+
+    def act(self, step: Step) -> np.ndarray: ...
+
+    def end_trial(self, step: Step) -> None: ...
+
+    def snapshot(self) -> Any:
+        """A frozen, read-only picture of the agent's state for the dashboard and the recorder."""
+        ...
+
+    def handle(self, command: object) -> bool:
+        """Apply an agent-level command (exploration rate, target situation...); False if not understood.
+        Raise lab.errors.UserError for a bad value; nothing learned may be lost."""
+        ...
+
+    def save(self) -> dict[str, Any]: ...
+
+    def restore(self, state: dict[str, Any]) -> None: ...
+
+
+def run_trial(sim: Simulation, agent: Agent, trial: int = 0, max_steps: int | None = None,
+              on_step: Callable[[Step, int], None] | None = None) -> tuple[Step, int]:
+    """One trial from a fresh placement to the task's end (or max_steps); returns the last step and length."""
+    step = sim.reset()
+    agent.begin_trial(step)
+    n = 0
+    while not step.outcome.done and (max_steps is None or n < max_steps):
+        step = sim.step(agent.act(step))
+        n += 1
+        if on_step is not None:
+            on_step(step, trial)
+    agent.end_trial(step)
+    return step, n
