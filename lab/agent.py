@@ -14,12 +14,38 @@ Each experiment module provides ``make_agent(scenario, rng) -> Agent``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from lab.sim import Simulation, Step
+
+
+@dataclass(frozen=True)
+class SetExploration:
+    """Agent command: probability of a random action instead of the greedy one (1 - the "rate of optimal
+    action" of 3.12.2)."""
+
+    epsilon: float
+
+
+@dataclass(frozen=True)
+class SetTarget:
+    """Agent command: a target situation in the bottom layer's space (4.2.6, 5.4).
+
+    ``centroids`` maps "camera/obj" (e.g. "perspective/goal") to a normalised image centroid (x, y) in
+    [0, 1]^2; with ``from_current`` the agent reads the target from the current percept instead.
+    """
+
+    centroids: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    from_current: bool = False
+
+
+@dataclass(frozen=True)
+class ClearTarget:
+    """Agent command: drop the target situation (back to exploring)."""
 
 
 @runtime_checkable
