@@ -1,0 +1,433 @@
+"""The chapter-3 learner: Q-learning on a state space it builds by segmenting its own sensor space (3.4-3.11).
+
+The loop calls ``begin_trial / act / end_trial`` (:mod:`lab.agent`); the learner never holds the
+environment. Each control step it reads the five features of 3.12.1 from the percept, classifies them into
+a composite state (3.7) and continues or ends its current action (3.10): an action is one action primitive
+repeated until the state changes (or a cap), or the goal-directed action that executes, step by step, the
+primitive whose local model predicts the gradient nearest the desired one (eq. 3.2). When an action ends,
+Q is updated by eq. 3.1. While a primitive runs, its gradient is sampled into data (m, s, s_dot); at the end
+of a trial these are registered with the reward that followed them (3.5, 3.8), the regions whose data
+changed are refitted and split if inconsistent (3.6, 3.9), the composite states are rebuilt and Q is carried
+over by the transfer matrix of 3.11 (eqs. 3.3-3.4), never reset.
+
+:class:`GridLearner` is the baseline: the same primitives, actions and exploration on a uniform grid.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lab.agent import SetExploration
+from lab.config import param
+from lab.errors import UserError
+from lab.learn.qlearning import UniformGrid, q_update, select_action, transfer_matrix, transfer_q
+from lab.learn.segmentation import Classifier, SegmentationParams, SensorSpace, registration_target
+from lab.learn.snapshots import Ch3Snapshot, Projection, Segment, SplitEvent
+from lab.sense.features import CH3_NAMES, GoalPCA, ch3_vector
+from lab.sim import Step
+from lab.world.actions import PRIMITIVE_SHORT
+
+GOAL_ACTION = "G"
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """[learner]: the constants of the chapter-3 learner (3.5-3.12)."""
+
+    optimal_rate: float = param(0.9, "Rate of optimal action: probability of the greedy action (3.12.2).",
+                                lo=0.0, hi=1.0)
+    alpha: float = param(0.25, "Learning rate of eq. 3.1.", lo=0.0, hi=1.0)
+    gamma: float = param(0.9, "Discount factor of eq. 3.1 (per action).", lo=0.0, hi=1.0)
+    weights: tuple[float, float, float, float, float] = param(
+        (10.0, 1.0, 0.25, 0.5, 0.5), "Weights of the weighted Euclidean norm per feature (ball size, ball x, "
+        "goal PC1-3): |s| = sqrt(sum (w_k s_k)^2) (3.5).", lo=0.0, hi=1e6)
+    eps: float = param(0.6, "Similarity threshold epsilon of the registration rule (3.5), weighted norm.",
+                       lo=1e-6, hi=1e6)
+    beta: float = param(0.8, "Weight beta of the stored gradient in an update (3.5).", lo=0.0, hi=1.0)
+    fit_threshold: float = param(1.0, "Fitting threshold: unbiased residual variance of s_dot (weighted norm, "
+                                 "per s^2) above which a region is split by its local model (3.6).",
+                                 lo=0.0, hi=1e9)
+    reward_threshold: float = param(0.02, "Unbiased residual variance of the reward above which a region is "
+                                    "split by the reward distribution (3.8).", lo=0.0, hi=1e9)
+    reward_split: bool = param(True, "Split regions by the reward distribution (3.8).")
+    min_data: int = param(8, "Fewest data on each side of a split.", lo=1, hi=1000)
+    max_segments: int = param(8, "Most segments per action primitive.", lo=1, hi=1000)
+    count_power: float = param(0.5, "A datum weighs count ** count_power in the regressions (0: all equal).",
+                               lo=0.0, hi=1.0)
+    sample_steps: int = param(5, "Control steps of one primitive over which a gradient s_dot is sampled.",
+                              lo=1, hi=1000)
+    reward_horizon_s: float = param(1.5, "A datum sampled this long (s) or less before the goal carries the "
+                                    "goal reward (the sequence before the reward, 3.8).", lo=0.0, hi=1e6)
+    action_cap: int = param(30, "Most control steps of one action before it ends anyway (3.10).", lo=1,
+                            hi=100000)
+    goal_action: bool = param(True, "Offer the goal-directed action of 3.10 (eq. 3.2).")
+    goal_time_s: float = param(1.0, "Desired gradient s_dot_d = (s_d - s) / goal_time_s (eq. 3.2).",
+                               lo=1e-3, hi=1e6)
+    projection_bins: int = param(40, "Cells per axis of the Fig. 3.7 projection.", lo=2, hi=400)
+    projection_ball_size: tuple[float, float] = param((0.03, 0.45), "Ball-size range of the projection.")
+    projection_goal_pc1: tuple[float, float] = param((-1.5, 12.0), "Goal-PC1 (size) range of the projection.")
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """[baseline]: the uniform-grid Q-learning a user would choose instead (same features, primitives and
+    exploration as the learner)."""
+
+    enabled: bool = param(True, "Run the baseline beside the learner, on the same trials.")
+    bins: int = param(3, "Equal cells per feature inside its range (plus one below and one above).", lo=1,
+                      hi=50)
+    low: tuple[float, float, float, float, float] = param((0.05, -1.0, -1.5, -2.5, -2.5),
+                                                          "Lower end of each feature's range.")
+    high: tuple[float, float, float, float, float] = param((0.45, 1.0, 10.0, 2.5, 2.5),
+                                                           "Upper end of each feature's range.")
+
+    def check(self) -> str:
+        if any(lo >= hi for lo, hi in zip(self.low, self.high, strict=True)):
+            return "low must be below high for every feature"
+        return ""
+
+
+def goal_directed_primitive(s: np.ndarray, s_d: np.ndarray, A: np.ndarray, b: np.ndarray, w: np.ndarray,
+                            time_s: float = 1.0, allowed: np.ndarray | None = None) -> int:
+    """Eq. 3.2: m_d = argmin_m |s_dot_d - s_dot_m|^2 with s_dot_d = (s_d - s) / time_s and s_dot_m = A_m s + b_m
+    the gradient predicted by primitive m's local model at s (A: (P, d, d), b: (P, d), weighted norm)."""
+    desired = (np.asarray(s_d, float) - s) / time_s
+    predicted = np.einsum("pij,j->pi", A, s) + b
+    diff = (desired - predicted) * w
+    cost = np.einsum("pi,pi->p", diff, diff)
+    if allowed is not None:
+        cost = np.where(allowed, cost, np.inf)
+    return int(np.argmin(cost))
+
+
+@dataclass(frozen=True)
+class Ch3LearnerSnapshot(Ch3Snapshot):
+    """Ch3Snapshot with the learner's extras (readers that know only Ch3Snapshot ignore them)."""
+
+    sensor: np.ndarray | None = None  # the current feature vector (CH3_NAMES)
+    goal_data: np.ndarray | None = None  # (k, 5) stored sensor values of the goal state (s_d of eq. 3.2)
+    success_rate: float | None = None  # over the last 20 trials
+
+
+class _PrimitiveActions:
+    """What the learner and the baseline share: actions of 3.10 (a primitive repeated until the state
+    changes, capped), epsilon-greedy selection with the rate of optimal action, and eq. 3.1 when an action
+    ends. Subclasses provide the state space."""
+
+    name = "primitive-actions"
+
+    def __init__(self, cfg: LearnerConfig, pca: GoalPCA, primitives: np.ndarray, rng: np.random.Generator,
+                 control_period: float):
+        self.cfg, self.pca, self.rng = cfg, pca, rng
+        self.torques = np.asarray(primitives, float)
+        self.n_primitives = len(self.torques)
+        self.dt = control_period
+        self.epsilon = 1.0 - cfg.optimal_rate
+        self.step_count = 0
+        self.trial = 0
+        self.results: list[bool] = []
+        self._reset_action()
+
+    # -- hooks ---------------------------------------------------------------------------------------
+    def classify(self, s: np.ndarray) -> int:
+        raise NotImplementedError
+
+    def allowed(self) -> np.ndarray:
+        return np.ones(self.n_primitives, bool)
+
+    def primitive_of(self, action: int, s: np.ndarray, x: int) -> int:
+        return action
+
+    def observe(self, s: np.ndarray, t: int) -> None:
+        """Called every step with the new sensor vector, before the next primitive is chosen."""
+
+    def executed(self, s: np.ndarray, prim: int, t: int) -> None:
+        """Called every step with the primitive about to run from s."""
+
+    # -- the loop's calls ----------------------------------------------------------------------------
+    def features(self, step: Step) -> np.ndarray:
+        return ch3_vector(step.percept, self.pca)
+
+    def _reset_action(self) -> None:
+        self.action: int | None = None
+        self.x0 = 0
+        self.k = 0
+        self.prim: int | None = None
+        self.t = 0
+        self.s: np.ndarray | None = None
+        self.x: int | None = None
+
+    def begin_trial(self, step: Step) -> None:
+        self._reset_action()
+
+    def act(self, step: Step) -> np.ndarray:
+        s = self.features(step)
+        self.s = s
+        if self.t > 0:
+            self.observe(s, self.t)
+        x = self.classify(s)
+        self.x = x
+        if self.action is not None and (x != self.x0 or self.k >= self.cfg.action_cap):
+            q_update(self.Q, self.x0, self.action, step.outcome.reward, x, self.cfg.alpha, self.cfg.gamma,
+                     allowed=self.allowed())
+            self.action = None
+        if self.action is None:
+            self.action, _ = select_action(self.Q[x], self.epsilon, self.rng, self.allowed())
+            self.x0, self.k = x, 0
+        prim = self.primitive_of(self.action, s, x)
+        self.executed(s, prim, self.t)
+        self.prim = prim
+        self.k += 1
+        self.t += 1
+        self.step_count += 1
+        return self.torques[prim]
+
+    def end_trial(self, step: Step) -> None:
+        s = self.features(step)
+        goal = step.outcome.result == "goal"
+        if self.action is not None:
+            x = self.classify(s)
+            q_update(self.Q, self.x0, self.action, step.outcome.reward, x, self.cfg.alpha, self.cfg.gamma,
+                     terminal=goal, allowed=self.allowed())
+        self.results.append(goal)
+        self.finish_trial(s, goal, step)
+        self.trial += 1
+        self._reset_action()
+
+    def finish_trial(self, s: np.ndarray, goal: bool, step: Step) -> None:
+        """Learning at the end of a trial (the learner re-segments here)."""
+
+    def handle(self, command: object) -> bool:
+        if isinstance(command, SetExploration):
+            e = command.epsilon
+            if not isinstance(e, (int, float)) or not 0.0 <= e <= 1.0:
+                raise UserError(f"exploration epsilon = {e!r}: must be a number in [0, 1] "
+                                "(1 - the rate of optimal action)")
+            self.epsilon = float(e)
+            return True
+        return False
+
+    def success_rate(self, last: int = 20) -> float | None:
+        r = self.results[-last:]
+        return float(np.mean(r)) if r else None
+
+    _BASE_STATE = ("Q", "epsilon", "step_count", "trial", "results", "action", "x0", "k", "prim", "t", "s", "x")
+    _STATE: tuple[str, ...] = ()
+
+    def save(self) -> dict[str, Any]:
+        """Everything learned and the position in the current trial (deep copies) and the generator."""
+        st = {k: copy.deepcopy(getattr(self, k)) for k in self._BASE_STATE + self._STATE}
+        st["rng"] = copy.deepcopy(self.rng.bit_generator.state)
+        return st
+
+    def restore(self, state: dict[str, Any]) -> None:
+        for k in self._BASE_STATE + self._STATE:
+            setattr(self, k, copy.deepcopy(state[k]))
+        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
+
+
+class GridLearner(_PrimitiveActions):
+    """Baseline: Q-learning (eq. 3.1) on a uniform grid over the five features, with the learner's
+    primitives, actions (a primitive until the grid cell changes, capped) and exploration."""
+
+    name = "uniform-grid"
+
+    def __init__(self, cfg: LearnerConfig, grid_cfg: BaselineConfig, pca: GoalPCA, primitives: np.ndarray,
+                 rng: np.random.Generator, control_period: float):
+        self.grid = UniformGrid(np.array(grid_cfg.low), np.array(grid_cfg.high), grid_cfg.bins)
+        self.Q = np.zeros((self.grid.n_states, len(primitives)))
+        self.visited = np.zeros(self.grid.n_states, bool)
+        super().__init__(cfg, pca, primitives, rng, control_period)
+
+    def classify(self, s: np.ndarray) -> int:
+        x = self.grid.classify(s)
+        self.visited[x] = True
+        return x
+
+    @property
+    def n_states(self) -> int:
+        """States visited so far (the grid has grid.n_states)."""
+        return int(self.visited.sum())
+
+    _STATE = ("visited",)
+
+    def snapshot(self) -> dict:
+        return {"step": self.step_count, "trial": self.trial, "n_states": self.grid.n_states,
+                "visited_states": self.n_states, "current_state": self.x, "current_action": self.action,
+                "epsilon": self.epsilon, "q": self.Q.copy()}
+
+class SegmentingLearner(_PrimitiveActions):
+    """The learner of chapter 3: incremental sensor-space segmentation (3.5-3.9), composite states (3.7),
+    actions incl. the goal-directed one (3.10), Q-learning (3.2) with knowledge re-use (3.11)."""
+
+    name = "ch3"
+
+    def __init__(self, cfg: LearnerConfig, pca: GoalPCA, primitives: np.ndarray, rng: np.random.Generator,
+                 control_period: float, goal_reward: float = 1.0, step_reward: float = -0.1,
+                 frontal_goal: np.ndarray | None = None):
+        self.w = np.array(cfg.weights, float)
+        self.params = SegmentationParams(self.w, cfg.eps, cfg.beta, cfg.fit_threshold, cfg.reward_threshold,
+                                         cfg.min_data, cfg.max_segments, cfg.count_power, cfg.reward_split)
+        n_prim = len(primitives)
+        self.space = SensorSpace(n_prim, len(CH3_NAMES), self.params)
+        self.n_actions = n_prim + (1 if cfg.goal_action else 0)
+        self.goal_reward, self.step_reward = goal_reward, step_reward
+        # (PC1, PC2, PC3) of a centred, frontal goal at several distances, sorted by PC1 (Fig. 3.7)
+        self.frontal_goal = None if frontal_goal is None else np.asarray(frontal_goal, float)
+        self.goal_s = np.zeros((0, len(CH3_NAMES)))
+        self.goal_count = np.zeros(0, int)
+        self.splits: list[SplitEvent] = []
+        self.n_splits: dict[str, int] = {"model": 0, "reward": 0}
+        self.samples: list[tuple[int, np.ndarray, np.ndarray, int]] = []
+        self._win: tuple[int, np.ndarray, int, tuple[bool, bool]] | None = None
+        self._seen = (False, False)
+        self.Q = np.zeros((1, self.n_actions))
+        super().__init__(cfg, pca, primitives, rng, control_period)
+        self._rebuild()
+
+    # -- state space ---------------------------------------------------------------------------------
+    def _rebuild(self) -> None:
+        sp = self.space
+        self.classifier = Classifier(sp.s, sp.m, sp.label, self.n_primitives, self.w)
+        self.A, self.b, self.offset = sp.model_arrays()
+        self._projection: Projection | None = None
+
+    def classify(self, s: np.ndarray) -> int:
+        return self.classifier.classify(s)
+
+    @property
+    def n_states(self) -> int:
+        return self.classifier.n_states
+
+    def allowed(self) -> np.ndarray:
+        a = np.ones(self.n_actions, bool)
+        if self.cfg.goal_action:
+            a[-1] = len(self.goal_s) > 0 and len(self.classifier.reps) > 0
+        return a
+
+    def goal_sensor(self) -> np.ndarray:
+        """s_d of eq. 3.2: the count-weighted mean of the stored goal-state sensor values."""
+        c = self.goal_count.astype(float)
+        return (c[:, None] * self.goal_s).sum(0) / c.sum()
+
+    def primitive_of(self, action: int, s: np.ndarray, x: int) -> int:
+        if action < self.n_primitives:
+            return action
+        combo = self.classifier.states[x]
+        has = self.offset[1:] > self.offset[:-1]  # primitives with a local model
+        rows = np.minimum(self.offset[:-1] + combo, len(self.A) - 1)
+        return goal_directed_primitive(s, self.goal_sensor(), self.A[rows], self.b[rows], self.w,
+                                       self.cfg.goal_time_s, has)
+
+    # -- data (3.5) ----------------------------------------------------------------------------------
+    def features(self, step: Step) -> np.ndarray:
+        view = step.percept.views["perspective"]
+        self._seen = (view.blobs["ball"].seen, view.blobs["goal"].seen)
+        return super().features(step)
+
+    def observe(self, s: np.ndarray, t: int) -> None:
+        """One more step of the running primitive: complete a gradient sample every sample_steps. A window in
+        which the ball or the goal appeared or was lost has no gradient (the features jump to or from the
+        lost constants) and is dropped."""
+        if self._win is None:
+            return
+        m, s0, t0, seen0 = self._win
+        if seen0 != self._seen:
+            self._win = None
+        elif t - t0 >= self.cfg.sample_steps:
+            self.samples.append((m, s0, (s - s0) / ((t - t0) * self.dt), t0))
+            self._win = None
+
+    def executed(self, s: np.ndarray, prim: int, t: int) -> None:
+        if self._win is None or self._win[0] != prim:
+            self._win = (prim, s, t, self._seen)
+
+    def begin_trial(self, step: Step) -> None:
+        super().begin_trial(step)
+        self.samples = []
+        self._win = None
+
+    def finish_trial(self, s: np.ndarray, goal: bool, step: Step) -> None:
+        """Register the trial's data with their rewards, re-segment, rebuild the states, transfer Q."""
+        t_end = self.t
+        horizon = self.cfg.reward_horizon_s / self.dt
+        if goal:
+            j = registration_target(self.goal_s, np.zeros(len(self.goal_s), int), s, 0, self.cfg.eps, self.w)
+            if j >= 0:
+                self.goal_count[j] += 1
+            else:
+                self.goal_s = np.vstack([self.goal_s, s[None]])
+                self.goal_count = np.append(self.goal_count, 1)
+        for m, s0, sdot, t0 in self.samples:
+            r = self.goal_reward if goal and t_end - t0 <= horizon else self.step_reward
+            self.space.register(m, s0, sdot, r)
+        self.samples = []
+        splits = self.space.resegment()
+        old = self.classifier
+        self._rebuild()
+        new = self.classifier
+        n_old, n_new = old.n_states, new.n_states
+        old_states = old.classify_many(new.reps) if len(old.reps) else np.zeros(len(new.reps), int)
+        T = transfer_matrix(old_states, new.state_of_rep, n_old, n_new)
+        self.Q = transfer_q(self.Q, T)
+        for sp in splits:
+            self.n_splits[sp.criterion] += 1
+            self.splits.append(SplitEvent(self.step_count, self.trial, sp.primitive, sp.segment, sp.criterion,
+                                          sp.residual_variance, n_old, n_new, T if T.size <= 10000 else None))
+        self.splits = self.splits[-50:]
+
+    # -- the frozen picture --------------------------------------------------------------------------
+    def projection(self) -> Projection | None:
+        """Fig. 3.7: the states on ball size x goal size with the ball and the goal centred and the goal
+        frontal; each cell's greedy action. Recomputed only when the state space changed."""
+        if self._projection is not None or self.frontal_goal is None:
+            return self._projection
+        cfg = self.cfg
+        xs = np.linspace(*cfg.projection_ball_size, cfg.projection_bins)
+        ys = np.linspace(*cfg.projection_goal_pc1, cfg.projection_bins)
+        fg = self.frontal_goal
+        pc2 = np.interp(ys, fg[:, 0], fg[:, 1])
+        pc3 = np.interp(ys, fg[:, 0], fg[:, 2])
+        X, Yi = np.meshgrid(xs, np.arange(len(ys)))
+        S = np.stack([X.ravel(), np.zeros(X.size), ys[Yi.ravel()], pc2[Yi.ravel()], pc3[Yi.ravel()]], axis=1)
+        states = self.classifier.classify_many(S).reshape(X.shape)
+        q = np.where(self.allowed(), self.Q, -np.inf)
+        actions = np.argmax(q, axis=1)[states]
+        self._projection = Projection("ball size", "goal PC1", xs, ys, states, actions,
+                                      {"ball x": 0.0, "goal PC2": float(np.median(pc2)),
+                                       "goal PC3": float(np.median(pc3))})
+        return self._projection
+
+    def snapshot(self) -> Ch3LearnerSnapshot:
+        sp = self.space
+        segs = []
+        for m, seglist in enumerate(sp.segments):
+            for g, seg in enumerate(seglist):
+                idx = sp.members(m, g)
+                segs.append(Segment(m, g, sp.s[idx].copy(), seg["A"].copy(), seg["b"].copy(),
+                                    float(seg["variance"]), bool(seg["by_reward"])))
+        names = tuple(PRIMITIVE_SHORT) + ((GOAL_ACTION,) if self.cfg.goal_action else ())
+        return Ch3LearnerSnapshot(
+            step=self.step_count, trial=self.trial, feature_names=tuple(CH3_NAMES), action_names=names,
+            segments=tuple(segs), n_data=tuple(int(n) for n in sp.n_data), states=self.classifier.states.copy(),
+            q=self.Q.copy(), current_state=self.x, current_action=self.action, epsilon=self.epsilon,
+            splits=tuple(self.splits[-20:]), projection=self.projection(),
+            sensor=None if self.s is None else self.s.copy(), goal_data=self.goal_s.copy(),
+            success_rate=self.success_rate())
+
+    # -- persistence ---------------------------------------------------------------------------------
+    _STATE = ("goal_s", "goal_count", "splits", "n_splits", "samples", "_win")
+
+    def save(self) -> dict[str, Any]:
+        st = super().save()
+        st["space"] = self.space.state()
+        return st
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.space.load(state["space"])
+        super().restore(state)
+        self._rebuild()

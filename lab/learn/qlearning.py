@@ -1,0 +1,75 @@
+"""Q-learning over discrete states (3.2), the re-use of Q after a re-segmentation (3.11), and the
+uniform-grid state space of the baseline a user would pick instead of a self-segmented one."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def q_update(Q: np.ndarray, s: int, a: int, r: float, s_next: int, alpha: float, gamma: float,
+             terminal: bool = False, allowed: np.ndarray | None = None) -> float:
+    """Q(s,a) <- (1 - alpha) Q(s,a) + alpha (r + gamma max_a' Q(s',a')), eq. 3.1 (in place); returns the new
+    value. At a terminal transition (the goal) the future term is zero; the max runs over the allowed a'."""
+    q_next = Q[s_next] if allowed is None else Q[s_next][allowed]
+    future = 0.0 if terminal else float(np.max(q_next))
+    Q[s, a] = (1.0 - alpha) * Q[s, a] + alpha * (r + gamma * future)
+    return float(Q[s, a])
+
+
+def greedy(q_row: np.ndarray, rng: np.random.Generator, allowed: np.ndarray | None = None) -> int:
+    """The action of largest Q (ties broken at random), among the allowed ones."""
+    q = np.where(allowed, q_row, -np.inf) if allowed is not None else q_row
+    best = np.flatnonzero(q == q.max())
+    return int(best[0] if len(best) == 1 else rng.choice(best))
+
+
+def select_action(q_row: np.ndarray, epsilon: float, rng: np.random.Generator,
+                  allowed: np.ndarray | None = None) -> tuple[int, bool]:
+    """Greedy with probability 1 - epsilon (the rate of optimal action, 3.12.2), else a uniformly random
+    allowed action. Returns (action, was greedy)."""
+    if rng.random() < epsilon:
+        choices = np.flatnonzero(allowed) if allowed is not None else np.arange(len(q_row))
+        return int(rng.choice(choices)), False
+    return greedy(q_row, rng, allowed), True
+
+
+def transfer_matrix(old_state: np.ndarray, new_state: np.ndarray, n_old: int, n_new: int) -> np.ndarray:
+    """T(old, new) (3.11): t(j, i) = how many stored sensor value representatives s_k fall in old state j and
+    new state i; shape (n_old, n_new)."""
+    T = np.zeros((n_old, n_new))
+    np.add.at(T, (np.asarray(old_state, int), np.asarray(new_state, int)), 1.0)
+    return T
+
+
+def transfer_q(Q_old: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Initial Q of the new state space (eqs. 3.3-3.4): Q(new_i, a) = sum_j w_ji Q(old_j, a) with
+    w_ji = t(old_j, new_i) / sum_l t(old_l, new_i). A new state no representative reaches keeps zeros."""
+    col = T.sum(axis=0)
+    W = np.divide(T, col, out=np.zeros_like(T), where=col > 0)  # (n_old, n_new)
+    return W.T @ Q_old
+
+
+class UniformGrid:
+    """A uniform grid over the features: each feature's range [lo, hi] cut into `bins` equal cells, plus one
+    cell below and one above it (a lost object's constants land there); states = the product, enumerated."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, bins: int):
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        self.bins = int(bins)
+        self.cells = self.bins + 2
+        self.n_features = len(self.low)
+        self.n_states = self.cells ** self.n_features
+        self._radix = self.cells ** np.arange(self.n_features)[::-1]
+
+    def cell(self, s: np.ndarray) -> np.ndarray:
+        """Cell index per feature (..., d): 0 below lo, 1..bins inside, bins + 1 at or above hi."""
+        s = np.asarray(s, float)
+        t = (s - self.low) / (self.high - self.low) * self.bins
+        inside = np.clip(np.floor(t).astype(int), 0, self.bins - 1) + 1
+        return np.where(s < self.low, 0, np.where(s >= self.high, self.bins + 1, inside))
+
+    def classify(self, s: np.ndarray) -> int:
+        return int(self.cell(s) @ self._radix)
+
+    def classify_many(self, S: np.ndarray) -> np.ndarray:
+        return self.cell(S) @ self._radix
