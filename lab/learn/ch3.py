@@ -41,7 +41,13 @@ class LearnerConfig:
     optimal_rate: float = param(0.9, "Rate of optimal action: probability of the greedy action (3.12.2).",
                                 lo=0.0, hi=1.0)
     alpha: float = param(0.25, "Learning rate of eq. 3.1.", lo=0.0, hi=1.0)
-    gamma: float = param(0.9, "Discount factor of eq. 3.1 (per action).", lo=0.0, hi=1.0)
+    gamma: float = param(0.9, "Discount factor of eq. 3.1, per action or per control step (see discount).",
+                         lo=0.0, hi=1.0)
+    discount: str = param("action", "action: eq. 3.1 as written, r = the reward at the action's end and one "
+                          "discount per action; step: the task's per-step rewards summed over the action and "
+                          "discounted per step (semi-Markov Q-learning).", choices=("action", "step"))
+    q_init: float = param(-1.0, "Initial Q of every state and action (-1 = the value of never scoring, -0.1 / (1 - "
+                          "0.9): no optimism, untried actions are not preferred).", lo=-1e6, hi=1e6)
     weights: tuple[float, float, float, float, float] = param(
         (10.0, 1.0, 0.25, 0.5, 0.5), "Weights of the weighted Euclidean norm per feature (ball size, ball x, "
         "goal PC1-3): |s| = sqrt(sum (w_k s_k)^2) (3.5).", lo=0.0, hi=1e6)
@@ -56,6 +62,8 @@ class LearnerConfig:
     reward_split: bool = param(True, "Split regions by the reward distribution (3.8).")
     min_data: int = param(8, "Fewest data on each side of a split.", lo=1, hi=1000)
     max_segments: int = param(8, "Most segments per action primitive.", lo=1, hi=1000)
+    ridge: float = param(0.1, "Shrinkage of the local models' slopes (lambda / n on standardised inputs; 0: plain "
+                         "least squares).", lo=0.0, hi=1e6)
     count_power: float = param(0.5, "A datum weighs count ** count_power in the regressions (0: all equal).",
                                lo=0.0, hi=1.0)
     sample_steps: int = param(5, "Control steps of one primitive over which a gradient s_dot is sampled.",
@@ -65,8 +73,12 @@ class LearnerConfig:
     action_cap: int = param(30, "Most control steps of one action before it ends anyway (3.10).", lo=1,
                             hi=100000)
     goal_action: bool = param(True, "Offer the goal-directed action of 3.10 (eq. 3.2).")
+    goal_q_init: float = param(0.0, "Q of the goal-directed action in every state when it becomes available (at "
+                               "the first goal state).", lo=-1e6, hi=1e6)
     goal_time_s: float = param(1.0, "Desired gradient s_dot_d = (s_d - s) / goal_time_s (eq. 3.2).",
                                lo=1e-3, hi=1e6)
+    goal_weights: tuple[float, ...] = param((), "Weights of the norm in eq. 3.2 per feature; empty: those of "
+                                            "the weighted Euclidean norm.", lo=0.0, hi=1e6)
     projection_bins: int = param(40, "Cells per axis of the Fig. 3.7 projection.", lo=2, hi=400)
     projection_ball_size: tuple[float, float] = param((0.03, 0.45), "Ball-size range of the projection.")
     projection_goal_pc1: tuple[float, float] = param((-1.5, 12.0), "Goal-PC1 (size) range of the projection.")
@@ -156,6 +168,8 @@ class _PrimitiveActions:
         self.action: int | None = None
         self.x0 = 0
         self.k = 0
+        self.ret = 0.0  # the running action's reward (discounted sum of its steps' rewards in "step" mode)
+        self.disc = 1.0  # the discount of the value after it
         self.prim: int | None = None
         self.t = 0
         self.s: np.ndarray | None = None
@@ -164,20 +178,32 @@ class _PrimitiveActions:
     def begin_trial(self, step: Step) -> None:
         self._reset_action()
 
+    def _accumulate(self, r: float) -> None:
+        """One step of the running action with reward r: eq. 3.1 takes the action's reward and discounts the
+        next state's value once per action ("action"), or sums the steps' rewards discounted per step, the
+        semi-Markov form of eq. 3.1 ("step")."""
+        g = self.cfg.gamma
+        if self.cfg.discount == "step":
+            self.ret += self.disc * r
+            self.disc *= g
+        else:
+            self.ret, self.disc = r, g
+
     def act(self, step: Step) -> np.ndarray:
         s = self.features(step)
         self.s = s
         if self.t > 0:
             self.observe(s, self.t)
+            if self.action is not None:
+                self._accumulate(step.outcome.reward)
         x = self.classify(s)
         self.x = x
         if self.action is not None and (x != self.x0 or self.k >= self.cfg.action_cap):
-            q_update(self.Q, self.x0, self.action, step.outcome.reward, x, self.cfg.alpha, self.cfg.gamma,
-                     allowed=self.allowed())
+            q_update(self.Q, self.x0, self.action, self.ret, x, self.cfg.alpha, self.disc, allowed=self.allowed())
             self.action = None
         if self.action is None:
             self.action, _ = select_action(self.Q[x], self.epsilon, self.rng, self.allowed())
-            self.x0, self.k = x, 0
+            self.x0, self.k, self.ret, self.disc = x, 0, 0.0, 1.0
         prim = self.primitive_of(self.action, s, x)
         self.executed(s, prim, self.t)
         self.prim = prim
@@ -191,8 +217,9 @@ class _PrimitiveActions:
         goal = step.outcome.result == "goal"
         if self.action is not None:
             x = self.classify(s)
-            q_update(self.Q, self.x0, self.action, step.outcome.reward, x, self.cfg.alpha, self.cfg.gamma,
-                     terminal=goal, allowed=self.allowed())
+            self._accumulate(step.outcome.reward)
+            q_update(self.Q, self.x0, self.action, self.ret, x, self.cfg.alpha, self.disc, terminal=goal,
+                     allowed=self.allowed())
         self.results.append(goal)
         self.finish_trial(s, goal, step)
         self.trial += 1
@@ -215,7 +242,8 @@ class _PrimitiveActions:
         r = self.results[-last:]
         return float(np.mean(r)) if r else None
 
-    _BASE_STATE = ("Q", "epsilon", "step_count", "trial", "results", "action", "x0", "k", "prim", "t", "s", "x")
+    _BASE_STATE = ("Q", "epsilon", "step_count", "trial", "results", "action", "x0", "k", "ret", "disc", "prim", "t",
+                   "s", "x")
     _STATE: tuple[str, ...] = ()
 
     def save(self) -> dict[str, Any]:
@@ -239,7 +267,7 @@ class GridLearner(_PrimitiveActions):
     def __init__(self, cfg: LearnerConfig, grid_cfg: BaselineConfig, pca: GoalPCA, primitives: np.ndarray,
                  rng: np.random.Generator, control_period: float):
         self.grid = UniformGrid(np.array(grid_cfg.low), np.array(grid_cfg.high), grid_cfg.bins)
-        self.Q = np.zeros((self.grid.n_states, len(primitives)))
+        self.Q = np.full((self.grid.n_states, len(primitives)), cfg.q_init)
         self.visited = np.zeros(self.grid.n_states, bool)
         super().__init__(cfg, pca, primitives, rng, control_period)
 
@@ -270,8 +298,10 @@ class SegmentingLearner(_PrimitiveActions):
                  control_period: float, goal_reward: float = 1.0, step_reward: float = -0.1,
                  frontal_goal: np.ndarray | None = None):
         self.w = np.array(cfg.weights, float)
+        self.goal_w = np.array(cfg.goal_weights, float) if cfg.goal_weights else self.w
         self.params = SegmentationParams(self.w, cfg.eps, cfg.beta, cfg.fit_threshold, cfg.reward_threshold,
-                                         cfg.min_data, cfg.max_segments, cfg.count_power, cfg.reward_split)
+                                         cfg.min_data, cfg.max_segments, cfg.count_power, cfg.reward_split,
+                                         cfg.ridge)
         n_prim = len(primitives)
         self.space = SensorSpace(n_prim, len(CH3_NAMES), self.params)
         self.n_actions = n_prim + (1 if cfg.goal_action else 0)
@@ -285,7 +315,8 @@ class SegmentingLearner(_PrimitiveActions):
         self.samples: list[tuple[int, np.ndarray, np.ndarray, int]] = []
         self._win: tuple[int, np.ndarray, int, tuple[bool, bool]] | None = None
         self._seen = (False, False)
-        self.Q = np.zeros((1, self.n_actions))
+        self._last_seen: np.ndarray | None = None  # the last sensor vector with both ball and goal seen
+        self.Q = np.full((1, self.n_actions), cfg.q_init)
         super().__init__(cfg, pca, primitives, rng, control_period)
         self._rebuild()
 
@@ -320,14 +351,17 @@ class SegmentingLearner(_PrimitiveActions):
         combo = self.classifier.states[x]
         has = self.offset[1:] > self.offset[:-1]  # primitives with a local model
         rows = np.minimum(self.offset[:-1] + combo, len(self.A) - 1)
-        return goal_directed_primitive(s, self.goal_sensor(), self.A[rows], self.b[rows], self.w,
+        return goal_directed_primitive(s, self.goal_sensor(), self.A[rows], self.b[rows], self.goal_w,
                                        self.cfg.goal_time_s, has)
 
     # -- data (3.5) ----------------------------------------------------------------------------------
     def features(self, step: Step) -> np.ndarray:
         view = step.percept.views["perspective"]
         self._seen = (view.blobs["ball"].seen, view.blobs["goal"].seen)
-        return super().features(step)
+        s = super().features(step)
+        if all(self._seen):
+            self._last_seen = s
+        return s
 
     def observe(self, s: np.ndarray, t: int) -> None:
         """One more step of the running primitive: complete a gradient sample every sample_steps. A window in
@@ -347,19 +381,27 @@ class SegmentingLearner(_PrimitiveActions):
             self._win = (prim, s, t, self._seen)
 
     def begin_trial(self, step: Step) -> None:
-        super().begin_trial(step)
         self.samples = []
         self._win = None
+        self._last_seen = None
+        super().begin_trial(step)
 
     def finish_trial(self, s: np.ndarray, goal: bool, step: Step) -> None:
         """Register the trial's data with their rewards, re-segment, rebuild the states, transfer Q."""
         t_end = self.t
         horizon = self.cfg.reward_horizon_s / self.dt
-        if goal:
+        if goal and self._last_seen is not None:
+            # the goal state's sensor values: the last ones in which both the ball and the goal were seen (at
+            # the goal itself the ball is often hidden by the post or the robot, its features then lost codes)
+            s = self._last_seen
             j = registration_target(self.goal_s, np.zeros(len(self.goal_s), int), s, 0, self.cfg.eps, self.w)
             if j >= 0:
                 self.goal_count[j] += 1
             else:
+                if len(self.goal_s) == 0 and self.cfg.goal_action:
+                    # the goal-directed action becomes available with the first goal state: it starts at
+                    # goal_q_init in every state (optimistic, so that it is tried everywhere)
+                    self.Q[:, -1] = self.cfg.goal_q_init
                 self.goal_s = np.vstack([self.goal_s, s[None]])
                 self.goal_count = np.append(self.goal_count, 1)
         for m, s0, sdot, t0 in self.samples:
@@ -420,7 +462,7 @@ class SegmentingLearner(_PrimitiveActions):
             success_rate=self.success_rate())
 
     # -- persistence ---------------------------------------------------------------------------------
-    _STATE = ("goal_s", "goal_count", "splits", "n_splits", "samples", "_win")
+    _STATE = ("goal_s", "goal_count", "splits", "n_splits", "samples", "_win", "_seen", "_last_seen")
 
     def save(self) -> dict[str, Any]:
         st = super().save()

@@ -92,11 +92,13 @@ def _solve_batched(X: np.ndarray, Y: np.ndarray, W: np.ndarray, ridge: float) ->
 
 
 def fit_local_model(S: np.ndarray, Y: np.ndarray, c: np.ndarray | None = None, w_out: np.ndarray | None = None,
-                    ridge: float = 1e-6) -> LocalModel:
+                    ridge: float = 0.0) -> LocalModel:
     """Weighted linear regression y = A s + b (3.6, step 2) with the unbiased variance of the residual.
 
     c are the data's weights (normalised to mean 1), w_out the weights of the norm the residual is measured
     in. The variance is sum_i c_i |y_i - A s_i - b|^2 / (n - p), p = 1 + rank of the centred inputs.
+    ``ridge`` shrinks the slopes (on standardised inputs, lambda = ridge * n) so that a region with few data
+    does not get wild coefficients; 0 is the plain least-squares fit.
     """
     S, Y = np.asarray(S, float), np.asarray(Y, float)
     if Y.ndim == 1:
@@ -106,7 +108,7 @@ def fit_local_model(S: np.ndarray, Y: np.ndarray, c: np.ndarray | None = None, w
     w_out = np.ones(Y.shape[1]) if w_out is None else np.asarray(w_out, float)
     Z, mu, sd = _standardise(S, c)
     X = np.hstack([Z, np.ones((n, 1))])
-    B = _solve_batched(X, Y, c[None], ridge)[0]
+    B = _solve_batched(X, Y, c[None], max(ridge * n, 1e-9))[0]
     res = (Y - X @ B) * w_out
     rss = float(np.sum(c * np.einsum("nd,nd->n", res, res)))
     p = 1 + (int(np.linalg.matrix_rank(Z * np.sqrt(c)[:, None], tol=1e-6)) if n > 1 else 0)
@@ -161,7 +163,7 @@ def split_candidates(S: np.ndarray, c: np.ndarray, w: np.ndarray, min_size: int)
 
 
 def best_split(S: np.ndarray, Y: np.ndarray, c: np.ndarray, w: np.ndarray, w_out: np.ndarray, min_size: int,
-               ridge: float = 1e-6) -> np.ndarray | None:
+               ridge: float = 0.0) -> np.ndarray | None:
     """Divide a region's data in two (3.6 step 3): among :func:`split_candidates`, the partition whose two
     weighted linear fits leave the smallest total residual. Returns the mask of one side, or None."""
     S, Y = np.asarray(S, float), np.asarray(Y, float)
@@ -174,7 +176,7 @@ def best_split(S: np.ndarray, Y: np.ndarray, c: np.ndarray, w: np.ndarray, w_out
     Z, _, _ = _standardise(S, c)
     X = np.hstack([Z, np.ones((len(S), 1))])
     W = np.concatenate([masks * c, ~masks * c])  # (2k, n): both sides of every candidate
-    B = _solve_batched(X, Y, W, ridge)
+    B = _solve_batched(X, Y, W, max(ridge * len(S) / 2, 1e-9))
     res = (Y[None] - np.einsum("ni,kid->knd", X, B)) * w_out
     rss = np.einsum("kn,knd,knd->k", W, res, res)
     k = len(masks)
@@ -198,6 +200,7 @@ class SegmentationParams:
     max_segments: int  # most segments per primitive
     count_power: float = 0.5  # a datum's regression weight is count ** count_power
     reward_split: bool = True
+    ridge: float = 0.0  # shrinkage of the local models' slopes (see fit_local_model)
 
 
 @dataclass(frozen=True)
@@ -282,7 +285,7 @@ class SensorSpace:
                 continue
             S, Y, R = self.s[idx], self.sdot[idx], self.r[idx]
             c = self.count[idx].astype(float) ** p.count_power
-            model = fit_local_model(S, Y, c, p.weights)
+            model = fit_local_model(S, Y, c, p.weights, p.ridge)
             seg.update(A=model.A, b=model.b, variance=model.residual_variance)
             rmodel = fit_local_model(S, R, c)
             seg["reward_variance"] = rmodel.residual_variance
@@ -293,7 +296,7 @@ class SensorSpace:
                 mask = best_split(S, R, c, p.weights, np.ones(1), p.min_data)
                 criterion, var = "reward", rmodel.residual_variance
             elif not seg["by_reward"] and model.residual_variance > p.fit_threshold:
-                mask = best_split(S, Y, c, p.weights, p.weights, p.min_data)
+                mask = best_split(S, Y, c, p.weights, p.weights, p.min_data, p.ridge)
                 criterion, var = "model", model.residual_variance
             if mask is None:
                 continue
