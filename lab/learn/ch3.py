@@ -40,45 +40,48 @@ class LearnerConfig:
 
     optimal_rate: float = param(0.9, "Rate of optimal action: probability of the greedy action (3.12.2).",
                                 lo=0.0, hi=1.0)
-    alpha: float = param(0.25, "Learning rate of eq. 3.1.", lo=0.0, hi=1.0)
-    gamma: float = param(0.9, "Discount factor of eq. 3.1, per action or per control step (see discount).",
+    alpha: float = param(0.1, "Learning rate of eq. 3.1.", lo=0.0, hi=1.0)
+    gamma: float = param(0.995, "Discount factor of eq. 3.1, per action or per control step (see discount).",
                          lo=0.0, hi=1.0)
-    discount: str = param("action", "action: eq. 3.1 as written, r = the reward at the action's end and one "
+    discount: str = param("step", "action: eq. 3.1 as written, r = the reward at the action's end and one "
                           "discount per action; step: the task's per-step rewards summed over the action and "
                           "discounted per step (semi-Markov Q-learning).", choices=("action", "step"))
-    q_init: float = param(-1.0, "Initial Q of every state and action (-1 = the value of never scoring, -0.1 / (1 - "
-                          "0.9): no optimism, untried actions are not preferred).", lo=-1e6, hi=1e6)
+    q_init: float = param(-10.0, "Initial Q of every state and action (with the defaults about the value of a "
+                          "start from which the goal is reached in 5 s).",
+                          lo=-1e6, hi=1e6)
     weights: tuple[float, float, float, float, float] = param(
-        (10.0, 1.0, 0.25, 0.5, 0.5), "Weights of the weighted Euclidean norm per feature (ball size, ball x, "
+        (4.0, 2.0, 0.2, 0.2, 0.2), "Weights of the weighted Euclidean norm per feature (ball size, ball x, "
         "goal PC1-3): |s| = sqrt(sum (w_k s_k)^2) (3.5).", lo=0.0, hi=1e6)
-    eps: float = param(0.6, "Similarity threshold epsilon of the registration rule (3.5), weighted norm.",
+    eps: float = param(1.0, "Similarity threshold epsilon of the registration rule (3.5), weighted norm.",
                        lo=1e-6, hi=1e6)
     beta: float = param(0.8, "Weight beta of the stored gradient in an update (3.5).", lo=0.0, hi=1.0)
-    fit_threshold: float = param(1.0, "Fitting threshold: unbiased residual variance of s_dot (weighted norm, "
-                                 "per s^2) above which a region is split by its local model (3.6).",
+    fit_threshold: float = param(3.0, "Fitting threshold: unbiased residual variance of s_dot (weighted norm, "
+                                 "per second squared) above which a region is split by its local model (3.6).",
                                  lo=0.0, hi=1e9)
-    reward_threshold: float = param(0.02, "Unbiased residual variance of the reward above which a region is "
+    reward_threshold: float = param(0.05, "Unbiased residual variance of the reward above which a region is "
                                     "split by the reward distribution (3.8).", lo=0.0, hi=1e9)
     reward_split: bool = param(True, "Split regions by the reward distribution (3.8).")
-    min_data: int = param(8, "Fewest data on each side of a split.", lo=1, hi=1000)
-    max_segments: int = param(8, "Most segments per action primitive.", lo=1, hi=1000)
+    min_data: int = param(6, "Fewest data on each side of a split.", lo=1, hi=1000)
+    max_segments: int = param(3, "Most segments per action primitive.", lo=1, hi=1000)
     ridge: float = param(0.1, "Shrinkage of the local models' slopes (lambda / n on standardised inputs; 0: plain "
                          "least squares).", lo=0.0, hi=1e6)
     count_power: float = param(0.5, "A datum weighs count ** count_power in the regressions (0: all equal).",
                                lo=0.0, hi=1.0)
+    keep_transitions: bool = param(False, "Keep gradient samples during which the ball or the goal appeared or was "
+                                   "lost (their features jump to or from the lost constants).")
     sample_steps: int = param(5, "Control steps of one primitive over which a gradient s_dot is sampled.",
                               lo=1, hi=1000)
     reward_horizon_s: float = param(1.5, "A datum sampled this long (s) or less before the goal carries the "
                                     "goal reward (the sequence before the reward, 3.8).", lo=0.0, hi=1e6)
-    action_cap: int = param(30, "Most control steps of one action before it ends anyway (3.10).", lo=1,
+    action_cap: int = param(10, "Most control steps of one action before it ends anyway (3.10).", lo=1,
                             hi=100000)
     goal_action: bool = param(True, "Offer the goal-directed action of 3.10 (eq. 3.2).")
     goal_q_init: float = param(0.0, "Q of the goal-directed action in every state when it becomes available (at "
                                "the first goal state).", lo=-1e6, hi=1e6)
-    goal_time_s: float = param(1.0, "Desired gradient s_dot_d = (s_d - s) / goal_time_s (eq. 3.2).",
+    goal_time_s: float = param(0.2, "Desired gradient s_dot_d = (s_d - s) / goal_time_s (eq. 3.2).",
                                lo=1e-3, hi=1e6)
-    goal_weights: tuple[float, ...] = param((), "Weights of the norm in eq. 3.2 per feature; empty: those of "
-                                            "the weighted Euclidean norm.", lo=0.0, hi=1e6)
+    goal_weights: tuple[float, ...] = param((2.0, 2.0, 0.1, 0.1, 0.1), "Weights of the norm in eq. 3.2 per "
+                                            "feature; empty: those of the weighted Euclidean norm.", lo=0.0, hi=1e6)
     projection_bins: int = param(40, "Cells per axis of the Fig. 3.7 projection.", lo=2, hi=400)
     projection_ball_size: tuple[float, float] = param((0.03, 0.45), "Ball-size range of the projection.")
     projection_goal_pc1: tuple[float, float] = param((-1.5, 12.0), "Goal-PC1 (size) range of the projection.")
@@ -370,7 +373,7 @@ class SegmentingLearner(_PrimitiveActions):
         if self._win is None:
             return
         m, s0, t0, seen0 = self._win
-        if seen0 != self._seen:
+        if seen0 != self._seen and not self.cfg.keep_transitions:
             self._win = None
         elif t - t0 >= self.cfg.sample_steps:
             self.samples.append((m, s0, (s - s0) / ((t - t0) * self.dt), t0))

@@ -1,0 +1,76 @@
+"""Chapter 3 scenarios end to end with small budgets: outputs, seeds, variants, the ball change, learning."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from lab.config import load_scenario
+from lab.errors import UserError
+
+KEYS = ("trials", "success_rate_last20", "success_rate_last100", "n_states", "n_data", "trials_to_50", "baseline",
+        "wall_s", "steps")
+
+
+def test_the_ch3_scenarios_load_with_their_settings():
+    shoot = load_scenario("ch3-shoot")
+    assert shoot.scenario.kind == "ch3" and shoot.perspective.hfov_deg == 65.0 and not shoot.omni.enabled
+    assert shoot.task.kind == "shoot" and shoot.learner.optimal_rate == 0.9 and shoot.run.trials >= 1500
+    assert load_scenario("ch3-ball-change").ch3.change_trial == 500
+    assert load_scenario("ch3-exploration").ch3.values == (0.9, 0.7, 0.5)
+    th = load_scenario("ch3-threshold").ch3
+    assert th.vary == "fit_threshold" and len(th.values) == 2
+
+
+def test_bad_learner_values_are_one_line_errors():
+    with pytest.raises(UserError, match=r"\[learner\] optimal_rate = 1.5: must be a number in \[0, 1\]"):
+        load_scenario("ch3-shoot", ["learner.optimal_rate=1.5"])
+    with pytest.raises(UserError, match="vary"):
+        load_scenario("ch3-shoot", ["ch3.vary='optimal_rate'"])
+    with pytest.raises(UserError, match="unknown key 'epsilon'"):
+        load_scenario("ch3-shoot", ["learner.epsilon=0.1"])
+
+
+def test_ch3_shoot_writes_the_summary_metrics_and_figures(lab_cmd, tmp_path):
+    proc = lab_cmd("run", "ch3-shoot", "--trials", "4", "--set", "task.time_limit=2.0", "--out", str(tmp_path),
+                   "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert all(k in s for k in KEYS) and s["trials"] == 4
+    assert set(s["n_data"]) == {"left-forward", "forward", "right-forward", "left-backward", "backward",
+                                "right-backward", "stop"}
+    assert all(k in s["baseline"] for k in ("trials", "success_rate_last20", "n_states", "trials_to_50"))
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert len(rows) == 4 and {"goal", "sr20", "n_states", "baseline_goal"} <= set(rows[0])
+    for fig in ("fig3_6_success_states", "fig3_7_state_space", "fig3_8_trajectories", "fig3_14_state_space_sequence"):
+        assert (tmp_path / f"{fig}.png").stat().st_size > 1000
+
+
+def test_several_seeds_give_means_and_each_summary(lab_cmd, tmp_path):
+    proc = lab_cmd("run", "ch3-shoot", "--seeds", "0-1", "--jobs", "2", "--trials", "2", "--set",
+                   "task.time_limit=1.5", "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert [x["seed"] for x in s["seeds"]] == [0, 1] and all(k in s for k in KEYS)
+    assert s["steps"] == pytest.approx(sum(x["steps"] for x in s["seeds"]) / 2)
+    assert (tmp_path / "fig3_6_success_states.png").exists() and (tmp_path / "seed-1" / "metrics.csv").exists()
+
+
+def test_variants_and_ball_change_run(lab_cmd, tmp_path):
+    out = tmp_path / "exp"
+    proc = lab_cmd("run", "ch3-exploration", "--trials", "2", "--set", "task.time_limit=1.5", "--out", str(out),
+                   "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["variants"]) == ["optimal_rate=0.9", "optimal_rate=0.7", "optimal_rate=0.5"]
+    assert all("baseline" in v for v in s["variants"].values()) and "ordering" in s
+    assert (out / "fig3_10_success_by_optimal_rate.png").exists()
+    assert (out / "fig3_11_states_by_optimal_rate.png").exists()
+    out = tmp_path / "change"
+    proc = lab_cmd("run", "ch3-ball-change", "--trials", "3", "--set", "ch3.change_trial=1", "--set",
+                   "task.time_limit=1.5", "--set", "baseline.enabled=false", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["change"]["trial"] == 1 and (out / "fig3_9_ball_change.png").exists()
