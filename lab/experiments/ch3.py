@@ -349,7 +349,7 @@ def _figures(scenario: Scenario, tracks: list[tuple[str, _Track, _Track | None]]
         k = len(learner.projections)
         cols = min(k, 3)
         fig, axes = plt.subplots(math.ceil(k / cols), cols, figsize=(4.2 * cols, 3.6 * math.ceil(k / cols)),
-                                 squeeze=False)
+                                 squeeze=False, constrained_layout=True)
         for ax, (t, n, p) in zip(axes.ravel(), learner.projections, strict=False):
             _draw_projection(ax, p, learner.agent, small=True)
             ax.set_title(f"trial {t}: {n} states", fontsize=9)
@@ -436,26 +436,20 @@ def _plot_variant(plt: Any, series: dict[str, dict[str, np.ndarray]], key: str, 
 def _draw_projection(ax: Any, proj: Projection, agent: SegmentingLearner | None = None,
                      small: bool = False) -> None:
     """Regions (states) in colour, each labelled by its greedy action (LF, F, ..., G)."""
-    from matplotlib.colors import ListedColormap
-
     names = tuple(PRIMITIVE_SHORT) + (GOAL_ACTION,)
     xs, ys = proj.x_values, proj.y_values
     states = proj.state
-    uniq, inv = np.unique(states, return_inverse=True)
-    rng = np.random.default_rng(0)
-    cmap = ListedColormap(rng.uniform(0.35, 0.95, (max(len(uniq), 1), 3)))
+    palette = np.random.default_rng(0).uniform(0.35, 0.95, (max(int(states.max()) + 1, 1), 3))
     dx, dy = (xs[1] - xs[0]) / 2, (ys[1] - ys[0]) / 2
-    ax.imshow(inv.reshape(states.shape), origin="lower", aspect="auto", cmap=cmap, interpolation="nearest",
+    ax.imshow(palette[states], origin="lower", aspect="auto", interpolation="nearest",
               extent=(xs[0] - dx, xs[-1] + dx, ys[0] - dy, ys[-1] + dy))
-    for j, u in enumerate(uniq):
+    for u in np.unique(states):
         iy, ix = np.nonzero(states == u)
-        if len(ix) == 0:
-            continue
-        a = int(proj.action[iy[0], ix[0]])
-        k = len(ix) // 2
+        # the label goes on the region's cell nearest its centroid (regions need not be convex)
+        k = int(np.argmin((ix - ix.mean()) ** 2 + (iy - iy.mean()) ** 2))
+        a = int(proj.action[iy[k], ix[k]])
         ax.text(xs[ix[k]], ys[iy[k]], names[a] if a < len(names) else str(a), ha="center", va="center",
                 fontsize=6 if small else 8, weight="bold")
-        del j
     ax.set_xlabel(proj.x_feature)
     ax.set_ylabel(proj.y_feature + " (goal size)")
 

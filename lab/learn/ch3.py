@@ -78,6 +78,9 @@ class LearnerConfig:
     goal_action: bool = param(True, "Offer the goal-directed action of 3.10 (eq. 3.2).")
     goal_q_init: float = param(0.0, "Q of the goal-directed action in every state when it becomes available (at "
                                "the first goal state).", lo=-1e6, hi=1e6)
+    goal_state: str = param("last_seen", "The goal state's sensor values: the mean over the reward horizon before "
+                            "the goal of the views showing ball and goal (approach), or the last such view.",
+                            choices=("approach", "last_seen"))
     goal_time_s: float = param(0.2, "Desired gradient s_dot_d = (s_d - s) / goal_time_s (eq. 3.2).",
                                lo=1e-3, hi=1e6)
     goal_weights: tuple[float, ...] = param((2.0, 2.0, 0.1, 0.1, 0.1), "Weights of the norm in eq. 3.2 per "
@@ -319,6 +322,7 @@ class SegmentingLearner(_PrimitiveActions):
         self._win: tuple[int, np.ndarray, int, tuple[bool, bool]] | None = None
         self._seen = (False, False)
         self._last_seen: np.ndarray | None = None  # the last sensor vector with both ball and goal seen
+        self._both_seen: list[tuple[int, np.ndarray]] = []  # (step in trial, s) with both objects seen
         self.Q = np.full((1, self.n_actions), cfg.q_init)
         super().__init__(cfg, pca, primitives, rng, control_period)
         self._rebuild()
@@ -364,6 +368,7 @@ class SegmentingLearner(_PrimitiveActions):
         s = super().features(step)
         if all(self._seen):
             self._last_seen = s
+            self._both_seen.append((self.t, s))
         return s
 
     def observe(self, s: np.ndarray, t: int) -> None:
@@ -387,6 +392,7 @@ class SegmentingLearner(_PrimitiveActions):
         self.samples = []
         self._win = None
         self._last_seen = None
+        self._both_seen = []
         super().begin_trial(step)
 
     def finish_trial(self, s: np.ndarray, goal: bool, step: Step) -> None:
@@ -394,9 +400,12 @@ class SegmentingLearner(_PrimitiveActions):
         t_end = self.t
         horizon = self.cfg.reward_horizon_s / self.dt
         if goal and self._last_seen is not None:
-            # the goal state's sensor values: the last ones in which both the ball and the goal were seen (at
-            # the goal itself the ball is often hidden by the post or the robot, its features then lost codes)
-            s = self._last_seen
+            # the goal state's sensor values (s_d of eq. 3.2): at the goal itself the ball is often hidden by a
+            # post or the robot (lost codes), so we take the sensor values of the sequence before the reward
+            # (3.8): the mean over the reward horizon of the views showing both the ball and the goal, or
+            # ("last_seen") the last such view
+            recent = [v for k, v in self._both_seen if k >= t_end - horizon]
+            s = np.mean(recent, axis=0) if recent and self.cfg.goal_state == "approach" else self._last_seen
             j = registration_target(self.goal_s, np.zeros(len(self.goal_s), int), s, 0, self.cfg.eps, self.w)
             if j >= 0:
                 self.goal_count[j] += 1
@@ -465,7 +474,8 @@ class SegmentingLearner(_PrimitiveActions):
             success_rate=self.success_rate())
 
     # -- persistence ---------------------------------------------------------------------------------
-    _STATE = ("goal_s", "goal_count", "splits", "n_splits", "samples", "_win", "_seen", "_last_seen")
+    _STATE = ("goal_s", "goal_count", "splits", "n_splits", "samples", "_win", "_seen", "_last_seen",
+              "_both_seen")
 
     def save(self) -> dict[str, Any]:
         st = super().save()
