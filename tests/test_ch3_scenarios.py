@@ -74,3 +74,15 @@ def test_variants_and_ball_change_run(lab_cmd, tmp_path):
     assert proc.returncode == 0, proc.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["change"]["trial"] == 1 and (out / "fig3_9_ball_change.png").exists()
+
+
+def test_a_short_seeded_run_learns_to_shoot(lab_cmd, tmp_path):
+    # 150 trials of the learner alone (about 15 s): no goal in the first 20 trials, most in the last 20
+    proc = lab_cmd("run", "ch3-shoot", "--seed", "4", "--trials", "150", "--set", "baseline.enabled=false",
+                   "--set", "ch3.snapshots=0", "--set", "ch3.trajectories=0", "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    goals = [int(r["goal"]) for r in csv.DictReader(open(tmp_path / "metrics.csv"))]
+    first, last = sum(goals[:20]) / 20, sum(goals[-20:]) / 20
+    assert len(goals) == 150 and last >= first + 0.4, (first, last)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["n_goal_data"] > 0 and s["n_states"] > 1 and "baseline" not in s

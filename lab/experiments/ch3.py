@@ -236,14 +236,22 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
                             ctx.event(f"{label or 'learner'}: ball diameter -> {cfg.change_diameter} m")
                     if track is learner and trial in snap_at:
                         _keep_projection(learner, trial)
+                    n_splits = sum(learner.agent.n_splits.values())
                     _run_trial(track, trial, ctx, trial in keep and track is tracks[0][1])
                     bar.update()
+                    if ctx.recorder is not None and track is learner:
+                        new = sum(learner.agent.n_splits.values()) - n_splits
+                        for ev in learner.agent.splits[len(learner.agent.splits) - new:] if new else ():
+                            ctx.event(f"{label or 'learner'} trial {trial}: split region {ev.region} of "
+                                      f"{PRIMITIVE_NAMES[ev.primitive]} by {ev.criterion} (residual variance "
+                                      f"{ev.residual_variance:.3g}), {ev.n_states_before} -> {ev.n_states_after} "
+                                      "states")
                 row = learner.rows[-1]
                 if ctx.recorder is not None:
                     ctx.event(f"{label or 'learner'} trial {trial}: {row['result']} after {row['steps']} steps, "
                               f"{row['n_states']} states")
-    for _label, learner, _base in tracks:
-        if trials in snap_at or cfg.snapshots:
+    if cfg.snapshots:
+        for _label, learner, _base in tracks:
             _keep_projection(learner, trials)
     metrics = _metrics(tracks)
     write_csv(ctx.out / "metrics.csv", metrics)

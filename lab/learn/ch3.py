@@ -330,9 +330,14 @@ class SegmentingLearner(_PrimitiveActions):
     # -- state space ---------------------------------------------------------------------------------
     def _rebuild(self) -> None:
         sp = self.space
+        old = getattr(self, "classifier", None)
         self.classifier = Classifier(sp.s, sp.m, sp.label, self.n_primitives, self.w)
         self.A, self.b, self.offset = sp.model_arrays()
-        self._projection: Projection | None = None
+        same = (old is not None and np.array_equal(old.states, self.classifier.states)
+                and np.array_equal(old.reps, self.classifier.reps)
+                and np.array_equal(old.padded_label, self.classifier.padded_label))
+        if not same:  # the state space changed: the projection's grid of states is recomputed when asked
+            self._projection_states: np.ndarray | None = None
 
     def classify(self, s: np.ndarray) -> int:
         return self.classifier.classify(s)
@@ -436,25 +441,26 @@ class SegmentingLearner(_PrimitiveActions):
 
     # -- the frozen picture --------------------------------------------------------------------------
     def projection(self) -> Projection | None:
-        """Fig. 3.7: the states on ball size x goal size with the ball and the goal centred and the goal
-        frontal; each cell's greedy action. Recomputed only when the state space changed."""
-        if self._projection is not None or self.frontal_goal is None:
-            return self._projection
+        """Fig. 3.7: the states on ball size x goal size with the ball centred and the goal centred and frontal
+        (the fixed features), each cell with its state's greedy action. The grid of states is recomputed only
+        when the state space changed; the greedy actions are read from the current Q."""
+        if self.frontal_goal is None:
+            return None
         cfg = self.cfg
         xs = np.linspace(*cfg.projection_ball_size, cfg.projection_bins)
         ys = np.linspace(*cfg.projection_goal_pc1, cfg.projection_bins)
         fg = self.frontal_goal
         pc2 = np.interp(ys, fg[:, 0], fg[:, 1])
         pc3 = np.interp(ys, fg[:, 0], fg[:, 2])
-        X, Yi = np.meshgrid(xs, np.arange(len(ys)))
-        S = np.stack([X.ravel(), np.zeros(X.size), ys[Yi.ravel()], pc2[Yi.ravel()], pc3[Yi.ravel()]], axis=1)
-        states = self.classifier.classify_many(S).reshape(X.shape)
+        if self._projection_states is None:
+            X, Yi = np.meshgrid(xs, np.arange(len(ys)))
+            S = np.stack([X.ravel(), np.zeros(X.size), ys[Yi.ravel()], pc2[Yi.ravel()], pc3[Yi.ravel()]], axis=1)
+            self._projection_states = self.classifier.classify_many(S).reshape(X.shape)
+        states = self._projection_states
         q = np.where(self.allowed(), self.Q, -np.inf)
         actions = np.argmax(q, axis=1)[states]
-        self._projection = Projection("ball size", "goal PC1", xs, ys, states, actions,
-                                      {"ball x": 0.0, "goal PC2": float(np.median(pc2)),
-                                       "goal PC3": float(np.median(pc3))})
-        return self._projection
+        return Projection("ball size", "goal PC1", xs, ys, states.copy(), actions,
+                          {"ball x": 0.0, "goal PC2": float(np.median(pc2)), "goal PC3": float(np.median(pc3))})
 
     def snapshot(self) -> Ch3LearnerSnapshot:
         sp = self.space
