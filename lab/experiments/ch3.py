@@ -3,8 +3,9 @@
 Each scenario runs the learner of :mod:`lab.learn.ch3` for ``[run] trials`` trials and, in the same process
 and on the same seeded sequence of starting placements (a second Simulation with the same seed), the
 uniform-grid Q-learning baseline with the same features, primitives and exploration. ``[ch3] vary`` runs
-several learners that differ in one parameter (the optimal-action rates of Figs. 3.10-3.11, the fitting
-thresholds of Figs. 3.12-3.13); ``[ch3] change_trial`` doubles the ball at that trial (Fig. 3.9).
+several learners that differ in one parameter, all from the same seeds (the optimal-action rates of Figs.
+3.10-3.11, each with its own baseline at that rate; the fitting thresholds of Figs. 3.12-3.13, with one
+baseline, which does not depend on them); ``[ch3] change_trial`` doubles the ball at that trial (Fig. 3.9).
 
 Outputs: summary.json, metrics.csv (one row per trial), Fig. 3.6 (success rate over the last 20 trials and
 number of states), Fig. 3.7 (the state space on ball size x goal size, greedy action per region), Fig. 3.14
@@ -215,10 +216,13 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     seed = scenario.run.seed
     tracks: list[tuple[str, _Track, _Track | None]] = []
     for i, (label, sc) in enumerate(_variants(scenario)):
-        learner_rng, baseline_rng = seeded(seed + 7919 * (i + 1), 2)
+        # every variant starts from the same seeds: the same placements and the same random streams
+        learner_rng, baseline_rng = seeded(seed + 7919, 2)
         learner = _Track("", Simulation(sc, seed), make_agent(sc, learner_rng))
+        # the baseline depends on the varied key only through the exploration rate
+        own_baseline = i == 0 or cfg.vary == "optimal_rate"
         base = _Track("baseline", Simulation(sc, seed), make_baseline(sc, baseline_rng)) \
-            if sc.baseline.enabled else None
+            if sc.baseline.enabled and own_baseline else None
         tracks.append((label, learner, base))
     k = cfg.trajectories
     keep = set(range(min(k, trials))) | set(range(max(trials - k, 0), trials))
