@@ -1,0 +1,274 @@
+"""The 3D field in viser's scene: floor with lines, walls, goal, ball, robot (body, heading, wheels), both
+camera frusta, a fading trail, the target, camera billboards, and the gizmos and clicks that move things.
+
+Everything here only reads frames and turns user input into commands for the loop (`submit`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from lab.config import Scenario
+from lab.runtime import Frame
+from lab.sense.camera import GOAL_COLORS, PerspectiveCamera
+from lab.world import commands as wc
+from lab.world.field import build_field
+
+FLOOR = (46, 125, 50)
+WALL = (225, 225, 225)
+BALL = (255, 120, 0)
+BODY = (55, 55, 60)
+TRAIL = np.array([255, 235, 60], float)
+BILLBOARD_W = 1.6  # m, width of a camera billboard in the scene
+
+
+def yaw_quat(theta: float) -> np.ndarray:
+    """wxyz of a rotation by theta about +z."""
+    return np.array([math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2)])
+
+
+def quat_yaw(wxyz: np.ndarray) -> float:
+    """Heading (rotation about +z) of a quaternion."""
+    w, x, y, z = (float(v) for v in wxyz)
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def floor_hit(origin: np.ndarray, direction: np.ndarray, z: float = 0.0) -> np.ndarray | None:
+    """Where a ray meets the horizontal plane at height z (None if it points away)."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = (z - o[2]) / d[2]
+    return None if t <= 0 else o + t * d
+
+
+@dataclass(frozen=True)
+class Billboard:
+    """A camera image standing in the scene: a vertical plane facing -y, centred at `centre`."""
+
+    camera: str
+    centre: np.ndarray  # (3,)
+    width: float
+    height: float
+
+    def hit(self, origin: np.ndarray, direction: np.ndarray) -> tuple[float, tuple[float, float]] | None:
+        """(ray distance, normalised image point (x right, y down)) where a ray meets the board."""
+        o, d = np.asarray(origin, float), np.asarray(direction, float)
+        if abs(d[1]) < 1e-9:
+            return None
+        t = (self.centre[1] - o[1]) / d[1]
+        if t <= 0:
+            return None
+        p = o + t * d
+        u = (p[0] - (self.centre[0] - self.width / 2)) / self.width
+        v = ((self.centre[2] + self.height / 2) - p[2]) / self.height
+        if 0.0 <= u <= 1.0 and 0.0 <= v <= 1.0:
+            return float(t), (float(u), float(v))
+        return None
+
+
+# board orientation: image x -> world +x, image y (down) -> world -z, normal -> +y
+_BOARD_WXYZ = vtf.SO3.from_matrix(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])).wxyz
+
+
+class FieldScene:
+    """Builds and updates the 3D field; reports floor clicks, drags and billboard clicks as commands."""
+
+    def __init__(self, server: viser.ViserServer, submit: Callable[[object], object],
+                 on_target_click: Callable[[str, tuple[float, float]], None]):
+        self.server = server
+        self.submit = submit
+        self.on_target_click = on_target_click
+        self.floor_click = "place ball"  # or "place robot", "nothing"
+        self.session = -1
+        self.dragging: set[str] = set()
+        self.billboards: dict[str, Billboard] = {}
+        self._nodes: list = []
+        self._last_step = -1
+        self._diameter = None
+        self._target_text = None
+        self._heading = 0.0
+        server.scene.configure_default_lights(cast_shadow=False)
+        server.scene.set_up_direction("+z")
+        server.initial_camera.position = (-0.8, -6.2, 5.2)
+        server.initial_camera.look_at = (0.0, 0.3, 0.3)
+
+        @server.scene.on_click()
+        def _(event: viser.SceneClickEvent) -> None:
+            self._click(np.array(event.ray_origin), np.array(event.ray_direction))
+
+    # -- construction (per scenario) ----------------------------------------------------------------------
+    def build(self, scenario: Scenario) -> None:
+        """(Re)build the static field, the robot and the ball for a scenario."""
+        for n in self._nodes:
+            n.remove()
+        self._nodes = []
+        sc = self.server.scene
+        fc, rc = scenario.field, scenario.robot
+        g = build_field(fc)
+        add = self._nodes.append
+        add(sc.add_box("/field/floor", dimensions=(fc.length + 0.1, fc.width + 0.1, 0.02), color=FLOOR,
+                       position=(0.0, 0.0, -0.011), receive_shadow=False, cast_shadow=False))
+        # goal floor
+        add(sc.add_box("/field/goal_floor", dimensions=(fc.goal_depth, fc.goal_width + 2 * fc.post_width, 0.02),
+                       color=FLOOR, position=(fc.length / 2 + fc.goal_depth / 2, 0.0, -0.011)))
+        if len(g.line_segments):
+            pts = g.line_segments.astype(np.float32).copy()
+            pts[..., 2] = 0.003
+            add(sc.add_line_segments("/field/lines", pts, colors=(245, 245, 245), thickness=0.03))
+        for i, q in enumerate(g.wall_quads):
+            add(self._quad_box(f"/field/wall{i}", q, 0.04, WALL))
+        goal_color = GOAL_COLORS[fc.goal_color]
+        for i, q in enumerate(g.goal_quads):
+            add(self._quad_box(f"/field/goal{i}", q, 0.03, goal_color))
+        # the robot: a frame at its pose, body, heading marker, wheels and the two camera frusta
+        self.robot = sc.add_frame("/robot", show_axes=False)
+        add(self.robot)
+        add(sc.add_box("/robot/body", dimensions=(rc.length, rc.width, 0.18), color=BODY, position=(0, 0, 0.11)))
+        add(sc.add_box("/robot/heading", dimensions=(0.12, 0.05, 0.02), color=(230, 40, 40),
+                       position=(rc.length / 2 - 0.07, 0, 0.21)))
+        for side in (1, -1):
+            add(sc.add_box(f"/robot/wheel{'L' if side > 0 else 'R'}", dimensions=(0.14, 0.04, 0.14),
+                           color=(20, 20, 20), position=(0, side * (rc.width / 2 + 0.025), 0.07)))
+        self.frusta: dict[str, viser.CameraFrustumHandle] = {}
+        pc = scenario.perspective
+        if pc.enabled:
+            cam = PerspectiveCamera(pc, g, fc.goal_color)
+            fov, aspect = cam.frustum()
+            self.frusta["perspective"] = sc.add_camera_frustum(
+                "/robot/perspective", fov=fov, aspect=aspect, scale=0.35, color=(255, 200, 0),
+                wxyz=vtf.SO3.from_matrix(cam.R_cam.T).wxyz, position=(pc.forward, 0.0, pc.height),
+                thickness=0.008)
+            add(self.frusta["perspective"])
+        oc = scenario.omni
+        if oc.enabled:
+            down = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns: cam x, y, z
+            self.frusta["omni"] = sc.add_camera_frustum(
+                "/robot/omni", fov=math.radians(min(2 * oc.max_angle_deg, 150.0)), aspect=1.0, scale=0.15,
+                color=(0, 200, 255), wxyz=vtf.SO3.from_matrix(down).wxyz, position=(0.0, 0.0, oc.height),
+                thickness=0.006)
+            add(self.frusta["omni"])
+        self.trail = sc.add_line_segments("/field/trail", np.zeros((1, 2, 3), np.float32), colors=FLOOR,
+                                          thickness=0.025)
+        add(self.trail)
+        self.ball = None
+        self.ball_gizmo = None
+        if scenario.ball.enabled:
+            r = scenario.ball.diameter / 2
+            self.ball = sc.add_icosphere("/ball", radius=r, color=BALL, subdivisions=2, position=(0, 0, r))
+            add(self.ball)
+            self.ball_gizmo = sc.add_transform_controls("/gizmo/ball", scale=0.45, disable_rotations=True,
+                                                        active_axes=(True, True, False), depth_test=False,
+                                                        line_width=3.0)
+            add(self.ball_gizmo)
+            self._drag(self.ball_gizmo, "ball")
+        self.robot_gizmo = sc.add_transform_controls("/gizmo/robot", scale=0.6, active_axes=(True, True, False),
+                                                     disable_sliders=True, depth_test=False, line_width=3.0)
+        add(self.robot_gizmo)
+        self._drag(self.robot_gizmo, "robot")
+        self.target_label = sc.add_label("/field/target", "", position=(fc.length / 2, 0.0, 1.1), visible=False)
+        add(self.target_label)
+        # the camera images on boards behind the far side wall (click one to set a target centroid there)
+        self.boards: dict[str, viser.ImageHandle] = {}
+        self.billboards = {}
+        cams = [c for c, on in (("perspective", pc.enabled), ("omni", oc.enabled)) if on]
+        for k, camname in enumerate(cams):
+            h_px, w_px = (pc.height_px, pc.width_px) if camname == "perspective" else (oc.size_px, oc.size_px)
+            w = BILLBOARD_W
+            h = w * h_px / w_px
+            x = (k - (len(cams) - 1) / 2) * (w + 0.3)
+            centre = np.array([x, fc.width / 2 + 0.5, 0.35 + h / 2])
+            self.billboards[camname] = Billboard(camname, centre, w, h)
+            self.boards[camname] = sc.add_image(f"/boards/{camname}", np.zeros((h_px, w_px, 3), np.uint8),
+                                                render_width=w, render_height=h, format="jpeg",
+                                                wxyz=_BOARD_WXYZ, position=centre, cast_shadow=False,
+                                                receive_shadow=False)
+            add(self.boards[camname])
+            add(sc.add_label(f"/boards/{camname}_label", f"{camname} camera (click: target)",
+                             position=centre + np.array([0.0, 0.0, h / 2 + 0.12])))
+        self._last_step = -1
+        self._diameter = scenario.ball.diameter
+
+    def _quad_box(self, name: str, q: np.ndarray, thickness: float, color: tuple[int, int, int]):
+        """A vertical rectangle (4, 3) of the field geometry as a thin box."""
+        a, b = q[0], q[1]
+        d = b[:2] - a[:2]
+        length = float(np.hypot(*d))
+        height = float(q[2, 2] - q[0, 2])
+        centre = (q[0] + q[2]) / 2
+        return self.server.scene.add_box(name, dimensions=(max(length, 1e-3), thickness, height), color=color,
+                                         wxyz=yaw_quat(math.atan2(d[1], d[0])), position=centre)
+
+    def _drag(self, gizmo: viser.TransformControlsHandle, what: str) -> None:
+        @gizmo.on_update
+        def _(event: viser.TransformControlsEvent) -> None:
+            phase = getattr(event, "phase", "update")
+            if phase == "start":
+                self.dragging.add(what)
+            x, y = float(gizmo.position[0]), float(gizmo.position[1])
+            if what == "ball":
+                self.submit(wc.MoveBall(x, y))
+            else:
+                self.submit(wc.MoveRobot(x, y, quat_yaw(gizmo.wxyz)))
+            if phase == "end":
+                self.dragging.discard(what)
+
+    def _click(self, origin: np.ndarray, direction: np.ndarray) -> None:
+        hits = [(b.hit(origin, direction), name) for name, b in self.billboards.items()]
+        hits = [(h, n) for h, n in hits if h is not None]
+        p = floor_hit(origin, direction)
+        board = min(hits, key=lambda hn: hn[0][0]) if hits else None
+        if board is not None and (p is None or board[0][0] < float(np.linalg.norm(p - origin))):
+            self.on_target_click(board[1], board[0][1])
+            return
+        if p is None or self.floor_click == "nothing":
+            return
+        if self.floor_click == "place robot":
+            self.submit(wc.MoveRobot(float(p[0]), float(p[1]), float(self._heading)))
+        else:
+            self.submit(wc.MoveBall(float(p[0]), float(p[1])))
+
+    # -- per frame ------------------------------------------------------------------------------------------
+    def update(self, f: Frame, images: dict[str, np.ndarray] | None, target_text: str | None) -> None:
+        if f.session != self.session:
+            self.session = f.session
+            self.build(f.scenario)
+        s = f.last.snapshot
+        r = s.robot
+        self._heading = r.heading
+        self.robot.position = (r.x, r.y, 0.0)
+        self.robot.wxyz = yaw_quat(r.heading)
+        if "robot" not in self.dragging:
+            self.robot_gizmo.position = (r.x, r.y, 0.3)
+            self.robot_gizmo.wxyz = yaw_quat(r.heading)
+        if self.ball is not None and s.ball is not None:
+            rad = s.ball_diameter / 2
+            if s.ball_diameter != self._diameter:
+                self._diameter = s.ball_diameter
+                self.ball.radius = rad
+            self.ball.position = (s.ball[0], s.ball[1], rad)
+            if "ball" not in self.dragging:
+                self.ball_gizmo.position = (s.ball[0], s.ball[1], rad)
+        if len(f.trail) >= 2:
+            pts = np.zeros((len(f.trail) - 1, 2, 3), np.float32)
+            pts[:, 0, :2], pts[:, 1, :2] = f.trail[:-1], f.trail[1:]
+            pts[..., 2] = 0.006
+            a = np.linspace(0.0, 1.0, len(f.trail))  # fade from floor colour (old) to bright (new)
+            col = (np.array(FLOOR, float)[None] * (1 - a[:, None]) + TRAIL[None] * a[:, None]).astype(np.uint8)
+            colors = np.stack([col[:-1], col[1:]], axis=1)
+            self.trail.points = pts
+            self.trail.colors = colors
+        if images:
+            for cam, img in images.items():
+                if cam in self.boards:
+                    self.boards[cam].image = img
+        if target_text != self._target_text:
+            self._target_text = target_text
+            self.target_label.text = target_text or ""
+            self.target_label.visible = bool(target_text)
