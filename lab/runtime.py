@@ -313,6 +313,17 @@ class Runtime:
         """Submit and wait (raises the command's UserError)."""
         return self.submit(command).result(timeout)
 
+    def advance(self, n: int) -> Frame:
+        """Run n control steps on the calling thread and publish (only while the loop thread is not running:
+        for tests and benchmarks)."""
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError("advance() is for a runtime whose loop thread is not running")
+        self._drain(timeout=None)
+        for _ in range(n):
+            self._step()
+        self._publish()
+        return self.frame
+
     def wait_for(self, pred: Callable[[Frame], bool], timeout: float = 10.0) -> Frame:
         """Block until a published frame satisfies pred (for tests and benchmarks)."""
         t0 = time.perf_counter()
@@ -329,7 +340,8 @@ class Runtime:
         last_pub = 0.0
         while not self._stop.is_set():
             block = self.mode == "paused" and self._to_step == 0
-            changed = self._drain(timeout=0.05 if block else None)
+            self._drain(timeout=0.05 if block else None)
+            changed = False
             now = time.perf_counter()
             stepped = 0
             try:
@@ -374,35 +386,43 @@ class Runtime:
             item = self._queue.get(timeout=dt)
         except queue.Empty:
             return
-        self._apply(*item)
-        self._publish()
+        self._settle([self._apply(*item)])
 
     def _drain(self, timeout: float | None) -> bool:
-        changed = False
+        """Apply every queued command; publish once, then resolve their futures (so a caller that waited
+        for its command sees its effect in :attr:`frame`)."""
         try:
             item = self._queue.get(timeout=timeout) if timeout else self._queue.get_nowait()
         except queue.Empty:
             return False
+        done = []
         while True:
-            self._apply(*item)
-            changed = True
+            done.append(self._apply(*item))
             try:
                 item = self._queue.get_nowait()
             except queue.Empty:
-                return changed
+                break
+        self._settle(done)
+        return True
 
-    def _apply(self, command: object, fut: Future) -> None:
+    def _settle(self, done: list[tuple[Future, Any, BaseException | None]]) -> None:
+        self._publish()
+        for fut, result, err in done:
+            if err is None:
+                fut.set_result(result)
+            else:
+                fut.set_exception(err)
+
+    def _apply(self, command: object, fut: Future) -> tuple[Future, Any, BaseException | None]:
         try:
-            result = self.apply(command)
+            return fut, self.apply(command), None
         except UserError as e:
             self._say(str(e), "warning")
-            fut.set_exception(e)
+            return fut, None, e
         except Exception as e:  # a bug: report it, keep running
             traceback.print_exc()
             self._say(f"{type(command).__name__} failed: {type(e).__name__}: {e}", "error")
-            fut.set_exception(e)
-        else:
-            fut.set_result(result)
+            return fut, None, e
 
     def apply(self, c: object) -> Any:
         """Apply one command at a step boundary (loop thread only)."""

@@ -1,0 +1,105 @@
+"""Dashboard pictures and learner views, on hand-made snapshots of the contract (no browser)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fake_learners import ch3_snapshot, hierarchy_snapshot
+
+from lab.errors import UserError
+from lab.sense.vision import Blob
+from lab.server import draw
+from lab.server.dashboard import format_target, parse_target
+from lab.server.field3d import Billboard, floor_hit, quat_yaw, yaw_quat
+from lab.server.views import GenericView, view_for
+from lab.server.views.ch3 import Ch3View
+from lab.server.views.hierarchy import HierarchyView
+
+
+def test_state_borders_and_the_current_state_of_fig_3_7():
+    state = np.array([[0, 0, 1], [0, 0, 1], [2, 2, 1]])
+    edge = draw.state_boundaries(state)
+    assert edge.tolist() == [[False, True, False], [True, True, False], [False, True, False]]
+    img = draw.projection_image(np.zeros_like(state), state, current_state=1, cell=1)
+    # rows are flipped (y up): state 1 is the right column; its cells are outlined in white
+    assert (img[:, 2] == 255).all() and not (img[:, 0] == 255).all(axis=-1).any()
+
+
+def test_annotation_marks_centroids_and_lost_sides():
+    img = np.zeros((20, 40, 3), np.uint8)
+    blobs = {"ball": Blob(True, 10, 30.0, 10.0, contour=np.array([[28, 8], [32, 8], [32, 12], [28, 12]])),
+             "goal": Blob(False, lost=-1)}
+    out = draw.annotate(img, blobs, scale=2)
+    assert out.shape == (40, 80, 3)
+    assert tuple(out[21, 61]) == draw.OBJECT_COLORS["ball"]  # centroid cross at ((30 + .5) * 2, (10 + .5) * 2)
+    left, right = out[:, :30].sum(), out[:, 50:].sum()
+    assert left > 0 and out[:20, 40:58].sum() < left  # the lost-left arrow is drawn at the left edge
+    assert right > 0
+
+
+def test_image_space_shows_goals_current_and_target():
+    img = draw.image_space_image((4, 4), np.array([[0.25, 0.5]]), np.array([7]), (0.75, 0.25), (0.5, 0.5),
+                                 active=[7], size=(101, 101))
+    assert tuple(img[50, 25]) == (220, 30, 30)  # the active module's goal, filled red
+    assert tuple(img[25, 75]) == (0, 150, 0)  # the current situation
+    assert tuple(img[50, 50]) == draw.TARGET_COLOR
+
+
+def test_bars_and_timeline():
+    b = draw.bars_image(np.array([1.0, 0.0]), ["0", "1"], highlight=0, size=(40, 30))
+    assert (b[10:16, 3] == (220, 30, 30)).all() and (b[:14, 22] == 250).all()
+    t = draw.timeline_image(np.array([[1.0, np.nan], [0.0, 1.0]]), row_height=1, width=4)
+    assert t.shape == (2, 4, 3) and tuple(t[1, 2]) == (255, 255, 255) and t[0, 2, 0] == 40
+
+
+def test_target_text_round_trip_and_errors():
+    t = parse_target("perspective/goal: 0.5, 0.4; omni/goal: 0.25 0.75")
+    assert t == {"perspective/goal": (0.5, 0.4), "omni/goal": (0.25, 0.75)}
+    assert parse_target(format_target(t)) == t
+    with pytest.raises(UserError, match="must look like camera/object: x, y"):
+        parse_target("perspective/goal 0.5")
+
+
+def test_scene_geometry_helpers():
+    assert quat_yaw(yaw_quat(1.2)) == pytest.approx(1.2)
+    assert floor_hit(np.array([0, 0, 2.0]), np.array([1, 0, -1.0])) == pytest.approx([2, 0, 0])
+    assert floor_hit(np.array([0, 0, 2.0]), np.array([1, 0, 1.0])) is None
+    b = Billboard("perspective", np.array([0.0, 2.0, 1.0]), 2.0, 1.0)
+    t, (u, v) = b.hit(np.array([0.5, 0.0, 1.25]), np.array([0.0, 1.0, 0.0]))
+    assert t == pytest.approx(2.0) and (u, v) == pytest.approx((0.75, 0.25))
+
+
+@pytest.fixture(scope="module")
+def server():
+    import viser
+
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+def test_views_are_found_by_snapshot_type():
+    assert view_for(ch3_snapshot()) is Ch3View
+    assert view_for(hierarchy_snapshot()) is HierarchyView
+    assert view_for({"torques": (0, 0)}) is GenericView
+
+
+def test_ch3_view_shows_segments_data_and_splits(server):
+    v = Ch3View(server.gui)
+    v.update(ch3_snapshot(step=10, n_split=2))
+    assert "| F | 2 | 120 |" in v.segments.content and "| LF | 1 | 40 |" in v.segments.content
+    assert v.splits.content.count("split by model") == 2 and "**states** 3" in v.summary.content
+    assert v.projection.image.shape == (10 * 26, 12 * 26, 3)
+    v.remove()
+
+
+def test_hierarchy_view_follows_modules_and_layers(server):
+    v = HierarchyView(server.gui)
+    v.update(hierarchy_snapshot(active=1, target={"perspective/goal": (0.7, 0.3)}, events=("module 3 added",)))
+    assert set(v.spaces) == {("perspective", "goal"), ("omni", "goal")} and set(v.layers) == {0, 1}
+    assert "| 0 bottom | 4 | 1 | 2304 |" in v.table.content and "**activated**" in v.strategy.content
+    assert "module 3 added" in v.events.content
+    v.update(hierarchy_snapshot(active=None, n_bottom=6))  # modules added
+    assert v.layers[0].ids == [0, 1, 2, 3, 4, 5] and "| 0 bottom | 6 | - |" in v.table.content
+    assert v.layers[0].timeline.image.shape[0] == 6 * 6
+    v.remove()
