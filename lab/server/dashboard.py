@@ -122,9 +122,9 @@ class Dashboard:
             gui.add_markdown("**Target situation** (ch. 4 strategy): click a camera board in the 3D view, "
                              "or type centroids and press *Set target*.")
             self.target_object = gui.add_dropdown("Board click sets", ("goal", "ball"), initial_value="goal")
-            self.target_text = gui.add_text("Target", "perspective/goal: 0.50, 0.40",
+            self.target_text = gui.add_text("Target centroids", "perspective/goal: 0.50, 0.40",
                                             hint="camera/object: x, y; ... with x, y in [0, 1] (x right, y down)")
-            self.target_buttons = gui.add_button_group("Target", ("Set target", "Use current view", "Clear"))
+            self.target_buttons = gui.add_button_group("Target actions", ("Set target", "Use current view", "Clear"))
             self.target_buttons.on_click(self._on_target_button)
         with tabs.add_tab("Learning", viser.Icon.CHART_LINE):
             self.counters = gui.add_markdown("")

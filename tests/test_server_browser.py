@@ -1,0 +1,157 @@
+"""The dashboard in a real browser (Debian's chromium via playwright): it loads, shows live images, obeys
+Pause / Play, moves the ball on a floor click, drives a target through the layered agent's view, serves two
+pages at once and refuses a bad value. Tests wait for states; they never assert frame rates."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+
+import numpy as np
+import pytest
+from fake_learners import fake_hierarchy_factory
+
+from lab.server.browser import canvas_point, chromium_path
+
+if chromium_path() is None:  # CI installs it (.ci/run); there the tests must run
+    if os.environ.get("CI"):
+        raise RuntimeError("chromium is required for the browser tests in CI")
+    pytest.skip("chromium is not installed", allow_module_level=True)
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+STEP = re.compile(r"step (\d+) · trial (\d+)")
+
+
+@pytest.fixture(scope="module")
+def lab():
+    from lab.server.app import start
+
+    server = start("random-walk", port=0, seed=0, rate_hz=10.0)
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from lab.server.browser import launch
+
+    with playwright_api.sync_playwright() as p:
+        b = launch(p)
+        yield b
+        b.close()
+
+
+def open_page(browser, url: str):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=30000)
+    page.get_by_text(STEP).first.wait_for(timeout=30000)
+    return page
+
+
+@pytest.fixture(scope="module")
+def page(lab, browser):
+    p = open_page(browser, lab.url)
+    yield p
+    p.close()
+
+
+def shown_step(page) -> int:
+    return int(STEP.search(page.get_by_text(STEP).first.inner_text()).group(1))
+
+
+def wait_until(cond, timeout: float = 20.0, what: str = "condition"):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_the_page_has_the_3d_canvas_and_the_controls(page):
+    assert page.locator("canvas").first.is_visible()
+    for name in ("Play", "Pause", "Step", "Reset"):
+        assert page.get_by_role("button", name=name).is_visible()
+    for tab in ("Run", "Cameras", "Learning", "Learner", "World", "Record"):
+        assert page.get_by_role("tab", name=tab).is_visible()
+    assert page.get_by_label("Scenario").is_visible() and page.get_by_label("Seed").is_visible()
+
+
+def test_a_camera_image_changes_over_time(page):
+    page.get_by_role("tab", name="Cameras").click()
+    img = page.locator("img[src^='blob:']").first
+    img.wait_for(timeout=10000)
+    first = img.get_attribute("src")
+    wait_until(lambda: img.get_attribute("src") != first, what="a new camera image")
+
+
+def test_pause_stops_the_step_counter_and_play_restarts_it(page, lab):
+    page.get_by_role("button", name="Pause").click()
+    page.get_by_text("paused").first.wait_for(timeout=10000)
+    n = shown_step(page)
+    time.sleep(1.0)
+    assert shown_step(page) == n == lab.runtime.frame.step
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: shown_step(page) > n + 3, what="the counter to run again")
+
+
+def test_clicking_the_floor_moves_the_worlds_ball(page, lab):
+    page.get_by_role("tab", name="World").click()
+    client = wait_until(lambda: next(iter(lab.server.get_clients().values()), None), what="a client")
+    target = np.array([-1.6, -1.0, 0.0])
+    xy = wait_until(lambda: canvas_point(page, client.camera, target), what="the camera pose")
+    page.mouse.click(*xy)
+    f = lab.runtime.wait_for(lambda f: np.hypot(f.last.snapshot.ball[0] - target[0],
+                                                f.last.snapshot.ball[1] - target[1]) < 0.15, timeout=15)
+    assert any("moved-ball" in e for e in f.last.snapshot.events) or f.step > 0
+
+
+def test_a_bad_value_is_refused_with_a_message(page, lab):
+    page.get_by_role("tab", name="World").click()
+    d0 = lab.runtime.frame.last.snapshot.ball_diameter
+    box = page.get_by_label("Ball diameter (m)")
+    box.fill("5")
+    box.press("Enter")
+    page.get_by_text("ball diameter = 5.0: must be a number in [0.05, 1] (m)").first.wait_for(timeout=10000)
+    assert page.get_by_text("Refused").first.is_visible()
+    time.sleep(0.3)
+    assert lab.runtime.frame.last.snapshot.ball_diameter == d0
+    box.fill(str(d0))
+    box.press("Enter")
+
+
+def test_two_pages_see_the_same_lab_and_leaving_does_not_disturb_it(page, lab, browser):
+    second = open_page(browser, lab.url)
+    try:
+        a, b = shown_step(page), shown_step(second)
+        wait_until(lambda: shown_step(second) > b + 3 and shown_step(page) > a + 3, what="both pages to advance")
+        assert abs(shown_step(page) - shown_step(second)) < 200
+    finally:
+        second.close()
+    n = lab.runtime.frame.step
+    lab.runtime.wait_for(lambda f: f.step > n + 5, timeout=10)
+
+
+def test_setting_a_target_makes_the_strategy_activate_a_module(browser):
+    from lab.server.app import start
+
+    lab = start("random-walk", port=0, seed=1, make_agent=fake_hierarchy_factory, rate_hz=10.0)
+    try:
+        page = open_page(browser, lab.url)
+        page.get_by_role("tab", name="Cameras").click()
+        # viser's text inputs are not tied to their labels: find the input in the label's row
+        row = page.locator("label:text-is('Target centroids')").locator("xpath=../../..")
+        row.locator("input, textarea").first.fill("perspective/goal: 0.72, 0.31")
+        page.get_by_role("button", name="Set target").click()
+        f = lab.runtime.wait_for(lambda f: f.learner.layers[0].active is not None, timeout=10)
+        assert f.learner.layers[0].active == 1
+        page.get_by_role("tab", name="Learner").click()
+        page.get_by_text("activated", exact=True).first.wait_for(timeout=10000)
+        page.get_by_role("tab", name="Run").click()
+        page.get_by_text(re.compile(r"escalation: layer 0 module 1")).first.wait_for(timeout=10000)
+        page.close()
+    finally:
+        lab.stop()
