@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from fake_learners import fake_hierarchy_factory
+from fake_learners import FAKE_SCENARIO, lab_agent_factory
 
 from lab.server.browser import canvas_point, chromium_path
 
@@ -27,7 +27,7 @@ STEP = re.compile(r"step (\d+) · trial (\d+)")
 def lab():
     from lab.server.app import start
 
-    server = start("random-walk", port=0, seed=0, rate_hz=10.0)
+    server = start("random-walk", port=0, seed=0, rate_hz=5.0, make_agent=lab_agent_factory)
     yield server
     server.stop()
 
@@ -135,12 +135,12 @@ def test_two_pages_see_the_same_lab_and_leaving_does_not_disturb_it(page, lab, b
     lab.runtime.wait_for(lambda f: f.step > n + 5, timeout=10)
 
 
-def test_setting_a_target_makes_the_strategy_activate_a_module(browser):
-    from lab.server.app import start
+def test_setting_a_target_makes_the_strategy_activate_a_module(page, lab):
+    from lab.runtime import LoadScenario
 
-    lab = start("random-walk", port=0, seed=1, make_agent=fake_hierarchy_factory, rate_hz=10.0)
+    lab.runtime.call(LoadScenario(str(FAKE_SCENARIO), 1))
     try:
-        page = open_page(browser, lab.url)
+        page.get_by_text("agent fake-hierarchy").first.wait_for(timeout=10000)
         page.get_by_role("tab", name="Cameras").click()
         # viser's text inputs are not tied to their labels: find the input in the label's row
         row = page.locator("label:text-is('Target centroids')").locator("xpath=../../..")
@@ -152,6 +152,5 @@ def test_setting_a_target_makes_the_strategy_activate_a_module(browser):
         page.get_by_text("activated", exact=True).first.wait_for(timeout=10000)
         page.get_by_role("tab", name="Run").click()
         page.get_by_text(re.compile(r"escalation: layer 0 module 1")).first.wait_for(timeout=10000)
-        page.close()
     finally:
-        lab.stop()
+        lab.runtime.call(LoadScenario("random-walk", 0))
