@@ -130,12 +130,13 @@ class FieldScene:
         # the robot: a frame at its pose, body, heading marker, wheels and the two camera frusta
         self.robot = sc.add_frame("/robot", show_axes=False)
         add(self.robot)
-        add(sc.add_box("/robot/body", dimensions=(rc.length, rc.width, 0.18), color=BODY, position=(0, 0, 0.11)))
-        add(sc.add_box("/robot/heading", dimensions=(0.12, 0.05, 0.02), color=(230, 40, 40),
-                       position=(rc.length / 2 - 0.07, 0, 0.21)))
+        # children of /robot go with it when it is removed
+        sc.add_box("/robot/body", dimensions=(rc.length, rc.width, 0.18), color=BODY, position=(0, 0, 0.11))
+        sc.add_box("/robot/heading", dimensions=(0.12, 0.05, 0.02), color=(230, 40, 40),
+                   position=(rc.length / 2 - 0.07, 0, 0.21))
         for side in (1, -1):
-            add(sc.add_box(f"/robot/wheel{'L' if side > 0 else 'R'}", dimensions=(0.14, 0.04, 0.14),
-                           color=(20, 20, 20), position=(0, side * (rc.width / 2 + 0.025), 0.07)))
+            sc.add_box(f"/robot/wheel{'L' if side > 0 else 'R'}", dimensions=(0.14, 0.04, 0.14),
+                       color=(20, 20, 20), position=(0, side * (rc.width / 2 + 0.025), 0.07))
         self.frusta: dict[str, viser.CameraFrustumHandle] = {}
         pc = scenario.perspective
         if pc.enabled:
@@ -145,7 +146,6 @@ class FieldScene:
                 "/robot/perspective", fov=fov, aspect=aspect, scale=0.35, color=(255, 200, 0),
                 wxyz=vtf.SO3.from_matrix(cam.R_cam.T).wxyz, position=(pc.forward, 0.0, pc.height),
                 thickness=0.008)
-            add(self.frusta["perspective"])
         oc = scenario.omni
         if oc.enabled:
             down = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns: cam x, y, z
@@ -153,7 +153,6 @@ class FieldScene:
                 "/robot/omni", fov=math.radians(min(2 * oc.max_angle_deg, 150.0)), aspect=1.0, scale=0.15,
                 color=(0, 200, 255), wxyz=vtf.SO3.from_matrix(down).wxyz, position=(0.0, 0.0, oc.height),
                 thickness=0.006)
-            add(self.frusta["omni"])
         self.trail = sc.add_line_segments("/field/trail", np.zeros((1, 2, 3), np.float32), colors=FLOOR,
                                           thickness=0.025)
         add(self.trail)
