@@ -44,6 +44,9 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
           seed: int | None = None, *, make_agent: AgentFactory = default_agent, mode: str = "realtime",
           rate_hz: float = 15.0, record_dir: Path | None = None) -> LabServer:
     """Build the runtime (validating the scenario first), start viser, the dashboard and the loop."""
+    # The loop thread is pure Python and CPU-bound; with the default 5 ms GIL switch interval every GIL
+    # hand-back of the dashboard and viser threads (each numpy / OpenCV call) waits up to 5 ms behind it.
+    sys.setswitchinterval(0.001)
     runtime = Runtime(scenario or DEFAULT_SCENARIO, seed, make_agent=make_agent, mode=mode)
     if record is not None:
         runtime.apply(StartRecording(str(record)))  # before the loop starts: same thread, no race

@@ -118,7 +118,7 @@ class Dashboard:
             self.events = gui.add_markdown("")
         with tabs.add_tab("Cameras", viser.Icon.CAMERA):
             self.images: dict[str, tuple[viser.GuiImageHandle, viser.GuiImageHandle]] = {}
-            self.camera_folder = gui.add_folder("Images (left: raw, right: detections)")
+            self.camera_folder = gui.add_folder("Images: raw, then with detections")
             gui.add_markdown("**Target situation** (ch. 4 strategy): click a camera board in the 3D view, "
                              "or type centroids and press *Set target*.")
             self.target_object = gui.add_dropdown("Board click sets", ("goal", "ball"), initial_value="goal")

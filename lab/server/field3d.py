@@ -96,8 +96,8 @@ class FieldScene:
         self._heading = 0.0
         server.scene.configure_default_lights(cast_shadow=False)
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (-0.8, -6.2, 5.2)
-        server.initial_camera.look_at = (0.0, 0.3, 0.3)
+        server.initial_camera.position = (-0.4, -4.9, 4.1)
+        server.initial_camera.look_at = (0.8, 0.45, 0.0)
 
         @server.scene.on_click()
         def _(event: viser.SceneClickEvent) -> None:

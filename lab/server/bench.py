@@ -1,0 +1,133 @@
+"""`lab bench --serve`: the dashboard's targets measured with a real browser (issue 5).
+
+1. The loop alone in fast mode, no server: steps per second (the baseline).
+2. The same loop with the viser server, the dashboard and one chromium page connected (the Cameras tab open):
+   steps per second, and what the page receives -- websocket message batches per second, camera-image
+   updates per second seen in the page's DOM, the canvas's animation frames per second -- and how often the
+   dashboard pushed a frame.
+3. Ball moves: clicks on the floor (the same path as a gizmo drag: a scene event -> MoveBall on the queue)
+   until the world's ball is at the clicked point: end-to-end latency from the click to the world, and the
+   loop's share (from the command's submission to the step that applied it).
+
+Needs playwright and Debian's chromium (the test extra and `apt-get install chromium`). Numbers depend on
+the machine and on what else runs: the browser renders in software on the same cores as the loop.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from lab.errors import UserError
+from lab.runtime import Pause, Play, Runtime
+from lab.world.commands import MoveBall
+
+_COUNTERS_JS = """
+() => {
+  window.__lab = {imgs: 0, raf: 0};
+  const seen = new WeakSet();
+  const obs = new MutationObserver((ms) => { for (const m of ms) if (m.attributeName === 'src') window.__lab.imgs++; });
+  const watch = () => document.querySelectorAll("img[src^='blob:']").forEach((el) => {
+    if (!seen.has(el)) { seen.add(el); obs.observe(el, {attributes: true}); }
+  });
+  watch(); setInterval(watch, 200);
+  const tick = () => { window.__lab.raf++; requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+}
+"""
+
+
+def _steps_per_s(rt: Runtime, seconds: float) -> float:
+    f0 = rt.frame
+    t0 = time.perf_counter()
+    time.sleep(seconds)
+    f1 = rt.frame
+    return (f1.step - f0.step) / (time.perf_counter() - t0)
+
+
+def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: float = 15.0, clicks: int = 12,
+                seed: int = 0) -> dict:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise UserError("lab bench --serve needs playwright: pip install -e '.[test]'") from None
+    from lab.server.app import start
+    from lab.server.browser import canvas_point, chromium_path, launch
+
+    if chromium_path() is None:
+        raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
+    out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz}
+    # 1. the loop alone
+    rt = Runtime(scenario, seed, mode="fast").start()
+    time.sleep(1.0)
+    out["steps_per_s_no_client"] = round(_steps_per_s(rt, seconds), 1)
+    rt.stop()
+    # 2. with the dashboard and one browser
+    lab = start(scenario, port=0, seed=seed, mode="fast", rate_hz=rate_hz)
+    frames = [0]
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
+            page.goto(lab.url)
+            page.wait_for_selector("canvas", timeout=60000)
+            page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
+            page.locator("img[src^='blob:']").first.wait_for(timeout=30000)
+            page.evaluate(_COUNTERS_JS)
+            time.sleep(2.0)
+            c0 = page.evaluate("() => ({...window.__lab})")
+            w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
+            time.sleep(seconds)
+            c1 = page.evaluate("() => ({...window.__lab})")
+            w1, r1, f1, dt = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter() - t0
+            n_imgs = page.locator("img[src^='blob:']").count()
+            out["steps_per_s_one_client"] = round((f1.step - f0.step) / dt, 1)
+            out["client_over_no_client"] = round(out["steps_per_s_one_client"] / out["steps_per_s_no_client"], 3)
+            out["dashboard_pushes_per_s"] = round((r1 - r0) / dt, 1)
+            out["dashboard_push_ms"] = round(lab.dashboard.refresh_s / max(lab.dashboard.refreshes, 1) * 1e3, 2)
+            out["page_ws_messages_per_s"] = round((w1 - w0) / dt, 1)
+            out["page_image_elements"] = n_imgs
+            out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
+            out["page_canvas_frames_per_s"] = round((c1["raf"] - c0["raf"]) / dt, 1)
+            # 3. ball moves by floor clicks
+            client = next(iter(lab.server.get_clients().values()))
+            points = [np.array([-1.6, -1.0, 0.0]), np.array([-0.8, -0.4, 0.0])]
+            page.get_by_role("tab", name="World").click(timeout=60000)
+            e2e, loop, missed = [], [], 0
+            for k in range(clicks):
+                target = points[k % 2]
+                xy = canvas_point(page, client.camera, target)
+                t_click = time.perf_counter()
+                page.mouse.click(*xy)
+                try:
+                    lab.runtime.wait_for(lambda f, t=target: f.last.snapshot.ball is not None and np.hypot(
+                        f.last.snapshot.ball[0] - t[0], f.last.snapshot.ball[1] - t[1]) < 0.1, timeout=5)
+                    e2e.append(time.perf_counter() - t_click)
+                except TimeoutError:
+                    missed += 1
+                time.sleep(0.3)
+            for k in range(clicks):  # the loop's share: from submit() to the first frame with the ball there
+                target = points[k % 2]
+                t_sub = time.perf_counter()
+                lab.runtime.submit(MoveBall(float(target[0]), float(target[1])))
+                lab.runtime.wait_for(lambda f, t=target: np.hypot(f.last.snapshot.ball[0] - t[0],
+                                                                  f.last.snapshot.ball[1] - t[1]) < 0.05, timeout=5)
+                loop.append(time.perf_counter() - t_sub)
+                time.sleep(0.1)
+            out["ball_clicks"] = clicks
+            out["ball_clicks_missed"] = missed
+            if e2e:
+                out["ball_click_to_world_ms_median"] = round(float(np.median(e2e)) * 1e3, 1)
+                out["ball_click_to_world_ms_max"] = round(float(np.max(e2e)) * 1e3, 1)
+            out["ball_command_to_world_ms_median"] = round(float(np.median(loop)) * 1e3, 2)
+            out["ball_command_to_world_ms_max"] = round(float(np.max(loop)) * 1e3, 2)
+            lab.runtime.call(Pause())
+            lab.runtime.call(Play("fast"))
+            browser.close()
+    finally:
+        lab.stop()
+    out["targets"] = ("page >= 10 Hz: image updates and websocket batches; loop >= 75 % of no-client steps/s; "
+                      "dragged ball in the world within 100 ms")
+    return out
