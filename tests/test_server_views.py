@@ -103,3 +103,22 @@ def test_hierarchy_view_follows_modules_and_layers(server):
     assert v.layers[0].ids == [0, 1, 2, 3, 4, 5] and "| 0 bottom | 6 | - |" in v.table.content
     assert v.layers[0].timeline.image.shape[0] == 6 * 6
     v.remove()
+
+
+def test_clicks_on_a_camera_board_set_targets_and_on_the_floor_move_things(server):
+    from lab.config import load_scenario
+    from lab.server.field3d import FieldScene
+    from lab.world.commands import MoveBall, MoveRobot
+
+    sent, targets = [], []
+    scene = FieldScene(server, sent.append, lambda cam, xy: targets.append((cam, xy)))
+    scene.build(load_scenario("random-walk"))
+    b = scene.billboards["omni"]
+    eye = np.array([b.centre[0] + 0.2 * b.width, -4.0, b.centre[2] - 0.25 * b.height])
+    scene._click(eye, np.array([0.0, 1.0, 0.0]))
+    assert targets == [("omni", pytest.approx((0.7, 0.75)))] and sent == []
+    scene._click(np.array([0.0, -3.0, 3.0]), np.array([0.0, 1.0, -1.0]) / np.sqrt(2))
+    assert sent == [MoveBall(0.0, pytest.approx(0.0))]
+    scene.floor_click = "place robot"
+    scene._click(np.array([1.0, -3.0, 3.0]), np.array([0.0, 1.0, -1.0]) / np.sqrt(2))
+    assert isinstance(sent[-1], MoveRobot) and sent[-1].x == pytest.approx(1.0)

@@ -193,9 +193,11 @@ class Dashboard:
             self._stop.wait(max(0.0, self.period - (time.perf_counter() - t0)))
 
     # -- input ----------------------------------------------------------------------------------------------
-    def _send(self, command: object, event: Any = None) -> Future:
-        fut = self.runtime.submit(command)
+    def _send(self, command: object, event: Any = None) -> Future | None:
         client = getattr(event, "client", None)
+        if event is not None and client is None:  # a value the dashboard itself set (viser calls back)
+            return None
+        fut = self.runtime.submit(command)
         if client is not None:
             def done(f: Future) -> None:
                 e = f.exception()
@@ -309,6 +311,11 @@ class Dashboard:
                                     self.server.gui.add_image(np.zeros((8, 8, 3), np.uint8),
                                                               label=f"{cam} detections", format="jpeg",
                                                               jpeg_quality=80))
+        sc = f.scenario
+        for handle, value in ((self.diameter, sc.ball.diameter), (self.friction, sc.ball.rolling_friction),
+                              (self.pixel_noise, sc.noise.pixel_sigma), (self.miss, sc.noise.miss_prob),
+                              (self.motor_noise, sc.noise.motor_sigma)):
+            handle.value = value
         self._img_step = (-1, -1)
         self._hist_len = -1
         if self.view is not None:
@@ -392,3 +399,6 @@ class Dashboard:
                 self.view = cls(self.server.gui)
             self._view_type = cls
         self.view.update(f.learner)
+        eps = getattr(f.learner, "epsilon", None)
+        if isinstance(eps, float) and eps != self.exploration.value:
+            self.exploration.value = eps
