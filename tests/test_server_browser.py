@@ -98,7 +98,7 @@ def test_pause_stops_the_step_counter_and_play_restarts_it(page, lab):
     wait_until(lambda: shown_step(page) > n + 3, what="the counter to run again")
 
 
-def test_clicking_the_floor_moves_the_worlds_ball(page, lab):
+def test_clicking_the_floor_and_dragging_the_gizmo_move_the_worlds_ball(page, lab):
     page.get_by_role("tab", name="World").click()
     client = wait_until(lambda: next(iter(lab.server.get_clients().values()), None), what="a client")
     target = np.array([-1.6, -1.0, 0.0])
@@ -106,7 +106,19 @@ def test_clicking_the_floor_moves_the_worlds_ball(page, lab):
     page.mouse.click(*xy)
     f = lab.runtime.wait_for(lambda f: np.hypot(f.last.snapshot.ball[0] - target[0],
                                                 f.last.snapshot.ball[1] - target[1]) < 0.15, timeout=15)
-    assert any("moved-ball" in e for e in f.last.snapshot.events) or f.step > 0
+    # drag the ball's gizmo by its x arrow, 0.6 m toward the goal
+    time.sleep(0.5)  # the gizmo follows the ball at the dashboard's rate
+    ball = np.array(lab.runtime.frame.last.snapshot.ball + (f.last.snapshot.ball_diameter / 2,))
+    grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
+    dest = canvas_point(page, client.camera, ball + [0.9, 0.0, 0.0])
+    page.mouse.move(*grab)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(grab[0] + (dest[0] - grab[0]) * k / 10, grab[1] + (dest[1] - grab[1]) * k / 10)
+        time.sleep(0.03)
+    page.mouse.up()
+    lab.runtime.wait_for(lambda f: abs(f.last.snapshot.ball[0] - (ball[0] + 0.6)) < 0.15
+                         and abs(f.last.snapshot.ball[1] - ball[1]) < 0.15, timeout=15)
 
 
 def test_a_bad_value_is_refused_with_a_message(page, lab):

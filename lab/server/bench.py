@@ -5,9 +5,9 @@
    steps per second, and what the page receives -- websocket message batches per second, camera-image
    updates per second seen in the page's DOM, the canvas's animation frames per second -- and how often the
    dashboard pushed a frame.
-3. Ball moves: clicks on the floor (the same path as a gizmo drag: a scene event -> MoveBall on the queue)
-   until the world's ball is at the clicked point: end-to-end latency from the click to the world, and the
-   loop's share (from the command's submission to the step that applied it).
+3. Ball moves: clicks on the floor, and drags of the ball's gizmo (its x arrow, 0.5 m), each until the
+   world's ball is where the page put it: latency from the click (from the drag's last mouse move) to the
+   world, and the loop's share (from a command's submission to the published frame of the step that applied it).
 
 Needs playwright and Debian's chromium (the test extra and `apt-get install chromium`). Numbers depend on
 the machine and on what else runs: the browser renders in software on the same cores as the loop.
@@ -108,6 +108,32 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
                 except TimeoutError:
                     missed += 1
                 time.sleep(0.3)
+            drags, drag_missed = [], 0
+            for k in range(clicks):  # drag the ball's gizmo by its x arrow, 0.5 m either way
+                lab.runtime.call(MoveBall(-1.0 + 0.5 * (k % 2), -0.6))
+                time.sleep(0.4)  # the gizmo follows the ball at the dashboard's rate
+                s = lab.runtime.frame.last.snapshot
+                ball = np.array([s.ball[0], s.ball[1], s.ball_diameter / 2])
+                step = 0.5 if k % 2 == 0 else -0.5
+                grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
+                dest = canvas_point(page, client.camera, ball + [0.3 + step, 0.0, 0.0])
+                page.mouse.move(*grab)
+                page.mouse.down()
+                for j in range(1, 9):
+                    page.mouse.move(grab[0] + (dest[0] - grab[0]) * j / 8, grab[1] + (dest[1] - grab[1]) * j / 8)
+                t_last = time.perf_counter()
+                page.mouse.up()
+                try:
+                    lab.runtime.wait_for(lambda f, x=ball[0] + step: abs(f.last.snapshot.ball[0] - x) < 0.08,
+                                         timeout=5)
+                    drags.append(time.perf_counter() - t_last)
+                except TimeoutError:
+                    drag_missed += 1
+            out["ball_drags"] = clicks
+            out["ball_drags_missed"] = drag_missed
+            if drags:
+                out["ball_drag_to_world_ms_median"] = round(float(np.median(drags)) * 1e3, 1)
+                out["ball_drag_to_world_ms_max"] = round(float(np.max(drags)) * 1e3, 1)
             for k in range(clicks):  # the loop's share: from submit() to the first frame with the ball there
                 target = points[k % 2]
                 t_sub = time.perf_counter()
