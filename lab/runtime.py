@@ -279,6 +279,7 @@ class Runtime:
         self._serial = 0
         self._session_no = 0
         self._to_step = 0
+        self._publish_soon = False
         self._anchor = (time.perf_counter(), 0)
         self._rate = (time.perf_counter(), 0, 0.0)  # (t, step count, steps/s)
         self._learner: Any = None
@@ -350,7 +351,8 @@ class Runtime:
                     self._to_step -= 1
                     stepped = 1
                 elif self.mode == "fast":
-                    while time.perf_counter() - now < self.publish_period and self._queue.empty():
+                    while (time.perf_counter() - now < self.publish_period and self._queue.empty()
+                           and not (stepped and self._publish_soon)):
                         self._step()
                         stepped += 1
                 elif self.mode == "realtime":
@@ -372,10 +374,11 @@ class Runtime:
                 self._say(f"the loop stopped at step {self.session.step}: {type(e).__name__}: {e}", "error")
                 changed = True
             now = time.perf_counter()
-            if changed or (stepped and now - last_pub >= self.publish_period) or (
+            if changed or (stepped and (self._publish_soon or now - last_pub >= self.publish_period)) or (
                     self.mode == "paused" and self._to_step == 0 and stepped):
                 self._publish()
                 last_pub = now
+                self._publish_soon = False
 
     def _sleep_until(self, t: float) -> None:
         """Sleep until t, waking early for a command."""
@@ -458,6 +461,7 @@ class Runtime:
             self._load(c)
         elif isinstance(c, WORLD_COMMANDS):
             s.sim.request(c)  # validated now, applied at the next physics step
+            self._publish_soon = True  # show its effect right after that step
         elif isinstance(c, AGENT_COMMANDS):
             check_agent_command(c, s.scenario)
             if not s.agent.handle(c):

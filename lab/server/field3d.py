@@ -94,7 +94,10 @@ class FieldScene:
         self._diameter = None
         self._target_text = None
         self._heading = 0.0
+        # no shadows and no environment map: software WebGL (headless chromium) draws about 4x faster
         server.scene.configure_default_lights(cast_shadow=False)
+        server.scene.configure_environment_map(None)
+        server.scene.add_light_ambient("/light/ambient", intensity=1.6)
         server.scene.set_up_direction("+z")
         server.initial_camera.position = (-0.4, -4.9, 4.1)
         server.initial_camera.look_at = (0.8, 0.45, 0.0)
