@@ -9,13 +9,18 @@
    world's ball is where the page put it: latency from the click (from the drag's last mouse move) to the
    world, and the loop's share (from a command's submission to the published frame of the step that applied it).
 
-Needs playwright and Debian's chromium (the test extra and `apt-get install chromium`). Numbers depend on
-the machine and on what else runs: the browser renders in software on the same cores as the loop.
+The CPU each part used (the loop thread, the dashboard thread, the other server threads, chromium) and the
+loop's CPU per step with and without the page separate the server's own overhead from the competition for
+the machine's cores. Needs playwright and Debian's chromium (the test extra and `apt-get install chromium`).
+Numbers depend on the machine and on what else runs: the browser renders in software on the loop's cores.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -36,6 +41,40 @@ _COUNTERS_JS = """
   requestAnimationFrame(tick);
 }
 """
+
+
+def _cpu_s(tids: list[int], proc: str = "self") -> float:
+    """CPU seconds (user + system) of some threads (/proc/PID/task/TID/stat)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for tid in tids:
+        try:
+            fields = Path(f"/proc/{proc}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])
+        except OSError:
+            pass
+    return total / tick
+
+
+def _chromium_cpu_s() -> float:
+    total = 0.0
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            if b"chromium" in (d / "cmdline").read_bytes():
+                tids = [int(t.name) for t in (d / "task").iterdir()]
+                total += _cpu_s(tids, d.name)
+        except OSError:
+            pass
+    return total
+
+
+def _cpu_snapshot() -> dict[str, float]:
+    """CPU seconds so far: the loop thread, the dashboard thread, the rest of this process, chromium."""
+    ids = {t.name: t.native_id for t in threading.enumerate()}
+    loop = _cpu_s([ids["lab-loop"]]) if "lab-loop" in ids else 0.0
+    dash = _cpu_s([ids["lab-dashboard"]]) if "lab-dashboard" in ids else 0.0
+    t = os.times()
+    return {"loop": loop, "dashboard": dash, "process": t.user + t.system, "chromium": _chromium_cpu_s()}
 
 
 def _steps_per_s(rt: Runtime, seconds: float) -> float:
@@ -61,7 +100,10 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     # 1. the loop alone
     rt = Runtime(scenario, seed, mode="fast").start()
     time.sleep(1.0)
+    cpu0, n0 = _cpu_snapshot()["loop"], rt.frame.step
     out["steps_per_s_no_client"] = round(_steps_per_s(rt, seconds), 1)
+    cpu, n = _cpu_snapshot()["loop"] - cpu0, rt.frame.step - n0
+    out["loop_cpu_ms_per_step_no_client"] = round(cpu / max(n, 1) * 1e3, 3)
     rt.stop()
     # 2. with the dashboard and one browser
     lab = start(scenario, port=0, seed=seed, mode="fast", rate_hz=rate_hz)
@@ -79,9 +121,18 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             time.sleep(2.0)
             c0 = page.evaluate("() => ({...window.__lab})")
             w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
+            cpu0 = _cpu_snapshot()
             time.sleep(seconds)
             c1 = page.evaluate("() => ({...window.__lab})")
             w1, r1, f1, dt = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter() - t0
+            cpu1 = _cpu_snapshot()
+            cpu = {k: (cpu1[k] - cpu0[k]) / dt for k in cpu0}
+            out["cores_used_by_loop_thread"] = round(cpu["loop"], 2)
+            out["cores_used_by_dashboard_thread"] = round(cpu["dashboard"], 2)
+            out["cores_used_by_other_server_threads"] = round(cpu["process"] - cpu["loop"] - cpu["dashboard"], 2)
+            out["cores_used_by_chromium"] = round(cpu["chromium"], 2)
+            out["load_average_1min"] = round(os.getloadavg()[0], 2)
+            out["loop_cpu_ms_per_step_one_client"] = round(cpu["loop"] * dt / max(f1.step - f0.step, 1) * 1e3, 3)
             n_imgs = page.locator("img[src^='blob:']").count()
             out["steps_per_s_one_client"] = round((f1.step - f0.step) / dt, 1)
             out["client_over_no_client"] = round(out["steps_per_s_one_client"] / out["steps_per_s_no_client"], 3)
