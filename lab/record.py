@@ -107,8 +107,9 @@ class FileRecorder:
         self.rec.set_time("sim_time", duration=sim_time)
 
     # -- the Recorder protocol --------------------------------------------------------------------------
-    def step(self, step: Step, trial: int, learner: Mapping[str, Any] | None = None) -> None:
-        """One control step: the world, the images, the features, the reward and optional learner values."""
+    def step(self, step: Step, trial: int, learner: Mapping[str, Any] | Any = None) -> None:
+        """One control step: the world, the images, the features, the reward and optional learner values
+        (a mapping of names to numbers / vectors, or a learner snapshot of lab.learn.snapshots)."""
         rec, s = self.rec, step.snapshot
         self._time_at(s.step, trial, s.time)
         r = s.robot
@@ -130,8 +131,8 @@ class FileRecorder:
             rec.log("events", rr.TextLog(f"trial {trial} ended: {step.outcome.result}", level="INFO"))
         if step.percept is not None:
             self._percept(step, s.step % self.image_every == 0)
-        if learner:
-            self._values(learner)
+        if learner is not None:
+            self._values(learner if isinstance(learner, Mapping) else learner_values(learner))
 
     def _percept(self, step: Step, images: bool) -> None:
         rec = self.rec
