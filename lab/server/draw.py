@@ -24,9 +24,11 @@ ACTION_COLORS = np.array([
     (127, 127, 127), (214, 39, 40), (188, 189, 34), (23, 190, 207)], np.uint8)
 
 
-def _font(img: np.ndarray, text: str, org: tuple[int, int], color: tuple[int, int, int], scale: float = 0.35,
+def _font(img: np.ndarray, text: str, org: tuple[int, int], color: tuple[int, int, int], scale: float = 0.4,
           thickness: int = 1) -> None:
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), thickness + 2, cv2.LINE_AA)
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thickness)
+    x, y = org
+    cv2.rectangle(img, (x - 2, y - h - 2), (x + w + 2, y + base), (0, 0, 0), -1)
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, thickness, cv2.LINE_AA)
 
 
@@ -50,14 +52,15 @@ def annotate(image: np.ndarray, blobs: Mapping[str, Blob], targets: Mapping[str,
             cv2.drawMarker(out, c, color, cv2.MARKER_CROSS, 11, 2)
         elif b.lost:
             # an arrow at the edge the object left by, and a label
-            y = 14 + 16 * row
+            y = 14 + 18 * row
             if b.lost < 0:
                 cv2.arrowedLine(out, (34, y), (4, y), color, 2, tipLength=0.4)
                 _font(out, f"{obj} lost L", (38, y + 4), color)
             else:
                 W = out.shape[1]
                 cv2.arrowedLine(out, (W - 34, y), (W - 4, y), color, 2, tipLength=0.4)
-                _font(out, f"{obj} lost R", (W - 110, y + 4), color)
+                _font(out, f"{obj} lost R", (W - 38 - cv2.getTextSize(f"{obj} lost R", cv2.FONT_HERSHEY_SIMPLEX,
+                                                                     0.4, 1)[0][0], y + 4), color)
             row += 1
     for obj, (x, y) in (targets or {}).items():
         c = (int(round(x * w * scale)), int(round(y * h * scale)))

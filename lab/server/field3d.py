@@ -26,6 +26,7 @@ BALL = (255, 120, 0)
 BODY = (55, 55, 60)
 TRAIL = np.array([255, 235, 60], float)
 BILLBOARD_W = 1.6  # m, width of a camera billboard in the scene
+MATERIAL = "toon3"  # cheaper than "standard" in software WebGL
 
 
 def yaw_quat(theta: float) -> np.ndarray:
@@ -117,10 +118,10 @@ class FieldScene:
         g = build_field(fc)
         add = self._nodes.append
         add(sc.add_box("/field/floor", dimensions=(fc.length + 0.1, fc.width + 0.1, 0.02), color=FLOOR,
-                       position=(0.0, 0.0, -0.011), receive_shadow=False, cast_shadow=False))
+                       position=(0.0, 0.0, -0.011), receive_shadow=False, cast_shadow=False, material=MATERIAL))
         # goal floor
         add(sc.add_box("/field/goal_floor", dimensions=(fc.goal_depth, fc.goal_width + 2 * fc.post_width, 0.02),
-                       color=FLOOR, position=(fc.length / 2 + fc.goal_depth / 2, 0.0, -0.011)))
+                       color=FLOOR, position=(fc.length / 2 + fc.goal_depth / 2, 0.0, -0.011), material=MATERIAL))
         if len(g.line_segments):
             pts = g.line_segments.astype(np.float32).copy()
             pts[..., 2] = 0.003
@@ -134,12 +135,13 @@ class FieldScene:
         self.robot = sc.add_frame("/robot", show_axes=False)
         add(self.robot)
         # children of /robot go with it when it is removed
-        sc.add_box("/robot/body", dimensions=(rc.length, rc.width, 0.18), color=BODY, position=(0, 0, 0.11))
+        sc.add_box("/robot/body", dimensions=(rc.length, rc.width, 0.18), color=BODY, position=(0, 0, 0.11),
+                   material=MATERIAL)
         sc.add_box("/robot/heading", dimensions=(0.12, 0.05, 0.02), color=(230, 40, 40),
-                   position=(rc.length / 2 - 0.07, 0, 0.21))
+                   position=(rc.length / 2 - 0.07, 0, 0.21), material=MATERIAL)
         for side in (1, -1):
             sc.add_box(f"/robot/wheel{'L' if side > 0 else 'R'}", dimensions=(0.14, 0.04, 0.14),
-                       color=(20, 20, 20), position=(0, side * (rc.width / 2 + 0.025), 0.07))
+                       color=(20, 20, 20), position=(0, side * (rc.width / 2 + 0.025), 0.07), material=MATERIAL)
         self.frusta: dict[str, viser.CameraFrustumHandle] = {}
         pc = scenario.perspective
         if pc.enabled:
@@ -163,7 +165,8 @@ class FieldScene:
         self.ball_gizmo = None
         if scenario.ball.enabled:
             r = scenario.ball.diameter / 2
-            self.ball = sc.add_icosphere("/ball", radius=r, color=BALL, subdivisions=2, position=(0, 0, r))
+            self.ball = sc.add_icosphere("/ball", radius=r, color=BALL, subdivisions=2, position=(0, 0, r),
+                                          material=MATERIAL)
             add(self.ball)
             self.ball_gizmo = sc.add_transform_controls("/gizmo/ball", scale=0.45, disable_rotations=True,
                                                         active_axes=(True, True, False), depth_test=False,
@@ -205,7 +208,7 @@ class FieldScene:
         height = float(q[2, 2] - q[0, 2])
         centre = (q[0] + q[2]) / 2
         return self.server.scene.add_box(name, dimensions=(max(length, 1e-3), thickness, height), color=color,
-                                         wxyz=yaw_quat(math.atan2(d[1], d[0])), position=centre)
+                                         wxyz=yaw_quat(math.atan2(d[1], d[0])), position=centre, material=MATERIAL)
 
     def _drag(self, gizmo: viser.TransformControlsHandle, what: str) -> None:
         @gizmo.on_update
