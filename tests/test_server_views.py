@@ -26,15 +26,14 @@ def test_state_borders_and_the_current_state_of_fig_3_7():
 
 
 def test_annotation_marks_centroids_and_lost_sides():
-    img = np.zeros((20, 40, 3), np.uint8)
-    blobs = {"ball": Blob(True, 10, 30.0, 10.0, contour=np.array([[28, 8], [32, 8], [32, 12], [28, 12]])),
+    img = np.zeros((120, 160, 3), np.uint8)
+    blobs = {"ball": Blob(True, 10, 130.0, 90.0, contour=np.array([[128, 88], [132, 88], [132, 92], [128, 92]])),
              "goal": Blob(False, lost=-1)}
     out = draw.annotate(img, blobs, scale=2)
-    assert out.shape == (40, 80, 3)
-    assert tuple(out[21, 61]) == draw.OBJECT_COLORS["ball"]  # centroid cross at ((30 + .5) * 2, (10 + .5) * 2)
-    left, right = out[:, :30].sum(), out[:, 50:].sum()
-    assert left > 0 and out[:20, 40:58].sum() < left  # the lost-left arrow is drawn at the left edge
-    assert right > 0
+    assert out.shape == (240, 320, 3)
+    assert tuple(out[181, 261]) == draw.OBJECT_COLORS["ball"]  # centroid cross at ((130 + .5) * 2, (90 + .5) * 2)
+    arrow = (out[:30, :40] == draw.OBJECT_COLORS["goal"]).all(axis=-1)
+    assert arrow.any() and not (out[:30, 280:] == draw.OBJECT_COLORS["goal"]).all(axis=-1).any()  # left edge
 
 
 def test_image_space_shows_goals_current_and_target():
