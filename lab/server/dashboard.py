@@ -140,7 +140,7 @@ class Dashboard:
             self.plot_reward = gui.add_uplot(
                 (np.zeros(1), np.zeros(1)), (vu.Series(label="step"), vu.Series(label="reward", stroke="#264653",
                                                                                 width=1.5)),
-                title="reward per step (recent)", scales={"x": vu.Scale(time=False)}, aspect=2.5)
+                title="reward per step (recent)", scales=self._reward_scales(f), aspect=2.5)
         with tabs.add_tab("Learner", viser.Icon.BRAIN):
             self.learner_box = gui.add_folder("Learner", expand_by_default=True)
         with tabs.add_tab("World", viser.Icon.WORLD):
@@ -270,6 +270,14 @@ class Dashboard:
             handle.content = text
 
     @staticmethod
+    def _reward_scales(f: Frame) -> dict:
+        """A fixed y range from the task's rewards (uPlot stops scrolling x when a series is constant)."""
+        t = f.scenario.task
+        lo, hi = min(t.step_reward, t.goal_reward, 0.0), max(t.step_reward, t.goal_reward, 1.0)
+        pad = 0.1 * (hi - lo)
+        return {"x": vu.Scale(time=False), "y": vu.Scale(range=(lo - pad, hi + pad))}
+
+    @staticmethod
     def _speed_name(f: Frame) -> str:
         if f.mode == "fast":
             return "fast"
@@ -316,6 +324,7 @@ class Dashboard:
                               (self.pixel_noise, sc.noise.pixel_sigma), (self.miss, sc.noise.miss_prob),
                               (self.motor_noise, sc.noise.motor_sigma)):
             handle.value = value
+        self.plot_reward.scales = self._reward_scales(f)
         self._img_step = (-1, -1)
         self._hist_len = -1
         if self.view is not None:
@@ -381,8 +390,8 @@ class Dashboard:
             if len(h.trial):
                 x = h.trial.astype(float)
                 self.plot_success.data = (x, h.success_rate)
-                states = np.nan_to_num(h.n_states, nan=0.0)
-                self.plot_states.data = (x, states)
+                if np.isfinite(h.n_states).any():  # agents without states (scripted ones) leave it empty
+                    self.plot_states.data = (x, np.nan_to_num(h.n_states, nan=0.0))
             else:
                 self.plot_success.data = (np.zeros(1), np.zeros(1))
                 self.plot_states.data = (np.zeros(1), np.zeros(1))

@@ -148,7 +148,7 @@ class FieldScene:
             cam = PerspectiveCamera(pc, g, fc.goal_color)
             fov, aspect = cam.frustum()
             self.frusta["perspective"] = sc.add_camera_frustum(
-                "/robot/perspective", fov=fov, aspect=aspect, scale=0.35, color=(255, 200, 0),
+                "/robot/perspective", fov=fov, aspect=aspect, scale=0.2, color=(255, 200, 0),
                 wxyz=vtf.SO3.from_matrix(cam.R_cam.T).wxyz, position=(pc.forward, 0.0, pc.height),
                 thickness=0.008)
         oc = scenario.omni
