@@ -106,9 +106,14 @@ def test_clicking_the_floor_and_dragging_the_gizmo_move_the_worlds_ball(page, la
     page.mouse.click(*xy)
     f = lab.runtime.wait_for(lambda f: np.hypot(f.last.snapshot.ball[0] - target[0],
                                                 f.last.snapshot.ball[1] - target[1]) < 0.15, timeout=15)
-    # drag the ball's gizmo by its x arrow, 0.6 m toward the goal
-    time.sleep(0.5)  # the gizmo follows the ball at the dashboard's rate
-    ball = np.array(lab.runtime.frame.last.snapshot.ball + (f.last.snapshot.ball_diameter / 2,))
+    # drag the ball's gizmo by its x arrow, 0.6 m toward the goal (the robot and its gizmo out of the way)
+    from lab.world.commands import MoveBall, MoveRobot
+
+    lab.runtime.call(MoveRobot(1.7, 1.2, 0.0))
+    lab.runtime.call(MoveBall(-1.3, -0.8))
+    f = lab.runtime.wait_for(lambda f: np.hypot(f.last.snapshot.ball[0] + 1.3, f.last.snapshot.ball[1] + 0.8) < 0.05)
+    time.sleep(0.6)  # the gizmo follows the ball at the dashboard's rate
+    ball = np.array(f.last.snapshot.ball + (f.last.snapshot.ball_diameter / 2,))
     grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
     dest = canvas_point(page, client.camera, ball + [0.9, 0.0, 0.0])
     page.mouse.move(*grab)

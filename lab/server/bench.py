@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from lab.errors import UserError
-from lab.runtime import Pause, Play, Runtime
-from lab.world.commands import MoveBall
+from lab.runtime import Runtime
+from lab.world.commands import MoveBall, MoveRobot
 
 _COUNTERS_JS = """
 () => {
@@ -92,7 +92,7 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     except ImportError:
         raise UserError("lab bench --serve needs playwright: pip install -e '.[test]'") from None
     from lab.server.app import start
-    from lab.server.browser import canvas_point, chromium_path, launch
+    from lab.server.browser import chromium_path, launch
 
     if chromium_path() is None:
         raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
@@ -142,69 +142,78 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             out["page_image_elements"] = n_imgs
             out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
             out["page_canvas_frames_per_s"] = round((c1["raf"] - c0["raf"]) / dt, 1)
-            # 3. ball moves by floor clicks
-            client = next(iter(lab.server.get_clients().values()))
-            points = [np.array([-1.6, -1.0, 0.0]), np.array([-0.8, -0.4, 0.0])]
-            page.get_by_role("tab", name="World").click(timeout=60000)
-            e2e, loop, missed = [], [], 0
-            for k in range(clicks):
-                target = points[k % 2]
-                xy = canvas_point(page, client.camera, target)
-                t_click = time.perf_counter()
-                page.mouse.click(*xy)
-                try:
-                    lab.runtime.wait_for(lambda f, t=target: f.last.snapshot.ball is not None and np.hypot(
-                        f.last.snapshot.ball[0] - t[0], f.last.snapshot.ball[1] - t[1]) < 0.1, timeout=5)
-                    e2e.append(time.perf_counter() - t_click)
-                except TimeoutError:
-                    missed += 1
-                time.sleep(0.3)
-            drags, drag_missed = [], 0
-            for k in range(clicks):  # drag the ball's gizmo by its x arrow, 0.5 m either way
-                lab.runtime.call(MoveBall(-1.0 + 0.5 * (k % 2), -0.6))
-                time.sleep(0.4)  # the gizmo follows the ball at the dashboard's rate
-                s = lab.runtime.frame.last.snapshot
-                ball = np.array([s.ball[0], s.ball[1], s.ball_diameter / 2])
-                step = 0.5 if k % 2 == 0 else -0.5
-                grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
-                dest = canvas_point(page, client.camera, ball + [0.3 + step, 0.0, 0.0])
-                page.mouse.move(*grab)
-                page.mouse.down()
-                for j in range(1, 9):
-                    page.mouse.move(grab[0] + (dest[0] - grab[0]) * j / 8, grab[1] + (dest[1] - grab[1]) * j / 8)
-                t_last = time.perf_counter()
-                page.mouse.up()
-                try:
-                    lab.runtime.wait_for(lambda f, x=ball[0] + step: abs(f.last.snapshot.ball[0] - x) < 0.08,
-                                         timeout=5)
-                    drags.append(time.perf_counter() - t_last)
-                except TimeoutError:
-                    drag_missed += 1
-            out["ball_drags"] = clicks
-            out["ball_drags_missed"] = drag_missed
-            if drags:
-                out["ball_drag_to_world_ms_median"] = round(float(np.median(drags)) * 1e3, 1)
-                out["ball_drag_to_world_ms_max"] = round(float(np.max(drags)) * 1e3, 1)
-            for k in range(clicks):  # the loop's share: from submit() to the first frame with the ball there
-                target = points[k % 2]
-                t_sub = time.perf_counter()
-                lab.runtime.submit(MoveBall(float(target[0]), float(target[1])))
-                lab.runtime.wait_for(lambda f, t=target: np.hypot(f.last.snapshot.ball[0] - t[0],
-                                                                  f.last.snapshot.ball[1] - t[1]) < 0.05, timeout=5)
-                loop.append(time.perf_counter() - t_sub)
-                time.sleep(0.1)
-            out["ball_clicks"] = clicks
-            out["ball_clicks_missed"] = missed
-            if e2e:
-                out["ball_click_to_world_ms_median"] = round(float(np.median(e2e)) * 1e3, 1)
-                out["ball_click_to_world_ms_max"] = round(float(np.max(e2e)) * 1e3, 1)
-            out["ball_command_to_world_ms_median"] = round(float(np.median(loop)) * 1e3, 2)
-            out["ball_command_to_world_ms_max"] = round(float(np.max(loop)) * 1e3, 2)
-            lab.runtime.call(Pause())
-            lab.runtime.call(Play("fast"))
+            # 3. ball moves by floor clicks and gizmo drags
+            try:
+                _ball_moves(lab, page, clicks, out)
+            except Exception as e:  # report what was measured so far
+                out["ball_moves_error"] = f"{type(e).__name__}: {e}"
             browser.close()
     finally:
         lab.stop()
     out["targets"] = ("page >= 10 Hz: image updates and websocket batches; loop >= 75 % of no-client steps/s; "
                       "dragged ball in the world within 100 ms")
     return out
+
+
+def _ball_moves(lab, page, clicks: int, out: dict) -> None:
+    """Floor clicks and gizmo drags until the world's ball is where the page put it (section 3)."""
+    from lab.server.browser import canvas_point
+
+    client = next(iter(lab.server.get_clients().values()))
+    points = [np.array([-1.6, -1.0, 0.0]), np.array([-0.8, -0.4, 0.0])]
+    page.get_by_role("tab", name="World").click(timeout=60000)
+    e2e, loop, missed = [], [], 0
+    for k in range(clicks):
+        target = points[k % 2]
+        xy = canvas_point(page, client.camera, target)
+        t_click = time.perf_counter()
+        page.mouse.click(*xy)
+        try:
+            lab.runtime.wait_for(lambda f, t=target: f.last.snapshot.ball is not None and np.hypot(
+                f.last.snapshot.ball[0] - t[0], f.last.snapshot.ball[1] - t[1]) < 0.1, timeout=5)
+            e2e.append(time.perf_counter() - t_click)
+        except TimeoutError:
+            missed += 1
+        time.sleep(0.3)
+    drags, drag_missed = [], 0
+    for k in range(clicks):  # drag the ball's gizmo by its x arrow, 0.5 m either way
+        lab.runtime.call(MoveRobot(1.7, 1.2, 0.0))  # the robot and its gizmo out of the way
+        lab.runtime.call(MoveBall(-1.0 + 0.5 * (k % 2), -0.6))
+        time.sleep(0.5)  # the gizmo follows the ball at the dashboard's rate
+        s = lab.runtime.frame.last.snapshot
+        ball = np.array([s.ball[0], s.ball[1], s.ball_diameter / 2])
+        step = 0.5 if k % 2 == 0 else -0.5
+        grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
+        dest = canvas_point(page, client.camera, ball + [0.3 + step, 0.0, 0.0])
+        page.mouse.move(*grab)
+        page.mouse.down()
+        for j in range(1, 9):
+            page.mouse.move(grab[0] + (dest[0] - grab[0]) * j / 8, grab[1] + (dest[1] - grab[1]) * j / 8)
+        t_last = time.perf_counter()
+        page.mouse.up()
+        try:
+            lab.runtime.wait_for(lambda f, x=ball[0] + step: abs(f.last.snapshot.ball[0] - x) < 0.03,
+                                 timeout=5)
+            drags.append(time.perf_counter() - t_last)
+        except TimeoutError:
+            drag_missed += 1
+    out["ball_drags"] = clicks
+    out["ball_drags_missed"] = drag_missed
+    if drags:
+        out["ball_drag_to_world_ms_median"] = round(float(np.median(drags)) * 1e3, 1)
+        out["ball_drag_to_world_ms_max"] = round(float(np.max(drags)) * 1e3, 1)
+    for k in range(clicks):  # the loop's share: from submit() to the first frame with the ball there
+        target = points[k % 2]
+        t_sub = time.perf_counter()
+        lab.runtime.submit(MoveBall(float(target[0]), float(target[1])))
+        lab.runtime.wait_for(lambda f, t=target: np.hypot(f.last.snapshot.ball[0] - t[0],
+                                                          f.last.snapshot.ball[1] - t[1]) < 0.05, timeout=5)
+        loop.append(time.perf_counter() - t_sub)
+        time.sleep(0.1)
+    out["ball_clicks"] = clicks
+    out["ball_clicks_missed"] = missed
+    if e2e:
+        out["ball_click_to_world_ms_median"] = round(float(np.median(e2e)) * 1e3, 1)
+        out["ball_click_to_world_ms_max"] = round(float(np.max(e2e)) * 1e3, 1)
+    out["ball_command_to_world_ms_median"] = round(float(np.median(loop)) * 1e3, 2)
+    out["ball_command_to_world_ms_max"] = round(float(np.max(loop)) * 1e3, 2)
