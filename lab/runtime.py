@@ -260,7 +260,7 @@ class Runtime:
 
     def __init__(self, scenario: str | Path = "random-walk", seed: int | None = None, *,
                  make_agent: AgentFactory = default_agent, mode: str = "realtime", speed: float = 1.0,
-                 publish_hz: float = 30.0, trail: int = 400, window: int = 20,
+                 publish_hz: float = 40.0, trail: int = 400, window: int = 20,
                  recorder_factory: Callable[[str, Scenario], Any] | None = None):
         self.make_agent = make_agent
         self.session = build_session(scenario, seed, make_agent)
@@ -285,6 +285,7 @@ class Runtime:
         self._learner: Any = None
         self._prev_learner: Any = None
         self.recorder: Any = None
+        self._last_recording: str | None = None
         self._recorder_factory = recorder_factory
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -631,7 +632,7 @@ class Runtime:
         rec = None
         if self.recorder is not None:
             rec = Recording(str(self.recorder.path), _size(self.recorder.path), True)
-        elif getattr(self, "_last_recording", None):
+        elif self._last_recording:
             rec = Recording(self._last_recording, _size(self._last_recording), False)
         self._serial += 1
         self.frame = Frame(
