@@ -78,3 +78,12 @@ def test_near_plane_clipping_keeps_a_wall_in_front_of_the_robot():
     # robot's front 3 cm from the side wall, facing it: the wall fills the top of the view, no sky below it
     img = cam.render(snapshot(0.0, 1.75 - 0.23, math.pi / 2))
     assert (img[: cam.height // 3] == (222, 222, 222)).all(axis=-1).mean() > 0.9
+
+
+def test_ball_at_the_robots_front_drops_out_of_the_bottom_of_the_image():
+    cam = perspective()  # 35 x 30 deg, tilted down 23.5 deg (4.3.1)
+    front = 0.2 + 0.1  # ball touching the robot's front face
+    ys = [_detect(cam, snapshot(0.0, 0.0, 0.0, ball=(x, 0.0)))["ball"].cy for x in (1.0, 0.7, 0.5)]
+    assert ys == sorted(ys) and ys[-1] > 80  # coming closer, the ball moves down the image
+    touching = _detect(cam, snapshot(0.0, 0.0, 0.0, ball=(front, 0.0)))["ball"]
+    assert not touching.seen  # below the field of view, as on the real robot (Fig. 3.19 (2))

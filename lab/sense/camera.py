@@ -228,7 +228,7 @@ class OmniCamera:
     name = "omni"
 
     def __init__(self, cfg: OmniConfig, geometry: FieldGeometry, goal_color: str = "blue",
-                 subdivisions: int = 16):
+                 piece: float = 0.25):
         self.cfg = cfg
         self.width = self.height = cfg.size_px
         self.c = cfg.size_px / 2 - 0.5
@@ -237,19 +237,21 @@ class OmniCamera:
         self.k = self.R / self.phi_max  # pixels per radian
         self.goal_color = GOAL_COLORS[goal_color]
         self.n_goal = len(geometry.goal_quads)
-        # outline of each quad with its horizontal edges subdivided (vertical edges map to radial lines)
-        quads = np.concatenate([geometry.goal_quads, geometry.wall_quads])
-        s = np.linspace(0.0, 1.0, subdivisions)[None, :, None]
-        bottom = quads[:, 0:1] + s * (quads[:, 1:2] - quads[:, 0:1])
-        top = quads[:, 2:3] + s * (quads[:, 3:4] - quads[:, 2:3])
-        outline = np.concatenate([bottom, top], axis=1)  # (q, 2 * subdivisions, 3)
-        self.outline_len = outline.shape[1]
-        self.n_outline = outline.shape[0] * outline.shape[1]
-        seg = geometry.line_segments
-        t = np.linspace(0.0, 1.0, 5)[None, :, None]
-        line_pts = seg[:, 0:1] + t * (seg[:, 1:2] - seg[:, 0:1])  # (s, 5, 3): lines curve in the mirror
-        self.n_lines = len(seg)
-        self.static = np.concatenate([outline.reshape(-1, 3), line_pts.reshape(-1, 3)])
+        # Straight edges curve in the mirror: each quad's outline has its horizontal edges cut into pieces of
+        # at most `piece` metres (vertical edges map to radial lines and need no cuts); lines likewise.
+        parts = []
+        for q in np.concatenate([geometry.goal_quads, geometry.wall_quads]):
+            n = max(2, math.ceil(np.linalg.norm(q[1] - q[0]) / piece) + 1)
+            s_ = np.linspace(0.0, 1.0, n)[:, None]
+            parts.append(np.concatenate([q[0] + s_ * (q[1] - q[0]), q[2] + s_ * (q[3] - q[2])]))
+        for a, b in geometry.line_segments:
+            n = max(2, math.ceil(np.linalg.norm(b - a) / piece) + 1)
+            parts.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+        bounds = np.cumsum([0] + [len(p) for p in parts])
+        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        self.n_quads = self.n_goal + len(geometry.wall_quads)
+        self.n_lines = len(geometry.line_segments)
+        self.static = np.concatenate(parts) if parts else np.zeros((0, 3))
         self.goal_line_x = geometry.goal_mouth[0]
         yy, xx = np.mgrid[0:self.height, 0:self.width]
         rr = np.hypot(xx - self.c, yy - self.c)
@@ -286,17 +288,17 @@ class OmniCamera:
         img = self.image
         np.copyto(img, self.base)
         rz, t = self._to_robot(snapshot)
-        uv = _to_draw(self.pixel(self.static @ rz.T + t))
-        n_out = self.n_outline
+        uv = (self.pixel(self.static @ rz.T + t) * ONE + 0.5).astype(np.int32)  # bounded: no clipping needed
+        polys = [uv[sl] for sl in self._slices]
+        ng, nq = self.n_goal, self.n_quads
         if self.n_lines:
-            cv2.polylines(img, uv[n_out:].reshape(self.n_lines, -1, 2), False, LINE, 1, cv2.LINE_8, SHIFT)
-        quads = uv[:n_out].reshape(-1, self.outline_len, 2)
-        for i in range(self.n_goal):  # goal faces overlap in the image: fill each on its own
-            cv2.fillPoly(img, quads[i:i + 1], self.goal_color, cv2.LINE_8, SHIFT)
+            cv2.polylines(img, polys[nq:], False, LINE, 1, cv2.LINE_8, SHIFT)
+        for poly in polys[:ng]:  # goal faces overlap in the image: fill each on its own
+            cv2.fillPoly(img, [poly], self.goal_color, cv2.LINE_8, SHIFT)
         ball_in_goal = snapshot.ball is not None and snapshot.ball[0] > self.goal_line_x
         if ball_in_goal:
             self._draw_ball(img, snapshot, rz, t)
-        cv2.fillPoly(img, quads[self.n_goal:], WALL, cv2.LINE_8, SHIFT)
+        cv2.fillPoly(img, polys[ng:nq], WALL, cv2.LINE_8, SHIFT)
         if snapshot.ball is not None and not ball_in_goal:
             self._draw_ball(img, snapshot, rz, t)
         cv2.circle(img, self._centre, self._body, BODY, -1, cv2.LINE_8, SHIFT)
