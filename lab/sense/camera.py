@@ -37,7 +37,6 @@ _LIMIT = 1e5  # drawing coordinates are clamped to +-this many pixels
 
 
 _NEXT = np.array([1, 2, 3, 0])
-_SLOTS = np.arange(8)
 _UNIT_CIRCLE = np.stack([np.cos(np.linspace(0, 2 * np.pi, 48, endpoint=False)),
                          np.sin(np.linspace(0, 2 * np.pi, 48, endpoint=False))], axis=1)
 
@@ -83,7 +82,6 @@ class PerspectiveCamera:
         self.n_goal = len(geometry.goal_quads)
         quads = np.concatenate([geometry.goal_quads, geometry.wall_quads])
         self.n_quads = len(quads)
-        self._offsets = (np.arange(len(quads)) * 8)[:, None]
         # Floor lines are cut into pieces shorter than the nearest visible floor depth minus the near plane:
         # a piece reaching behind the near plane then lies wholly below the image and is dropped unclipped.
         pieces = _subdivide(geometry.line_segments, max(0.05, self.min_floor_depth(tau) - cfg.near - 0.01))
@@ -134,29 +132,26 @@ class PerspectiveCamera:
     def _polygons(self, qa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Clip quads (q, 4, 3) in camera coordinates at z = near (Sutherland-Hodgman, one plane, vectorised).
 
-        Every clipped polygon keeps a fixed 8 vertices (dropped slots repeat a kept vertex), so all polygons
-        of one colour are drawn in one call. Returns pixel coordinates (q, 8, 2), which slots are genuine
-        vertices (q, 8), and which quads have any part in front of the near plane (q,).
+        Edge i (a -> b) yields two slots: a if a is in front, and the crossing point if the edge crosses the
+        plane. A convex quad's dropped slots all lie between its exit and entry crossings, so each is filled
+        with the entry point E: every polygon keeps 8 vertices (some repeated) and all polygons of a colour
+        can be drawn in one call. Returns pixel coordinates (q, 8, 2), which slots are genuine vertices
+        (q, 8), and which quads have any part in front of the near plane (q,).
         """
         near = self.cfg.near
         qb = qa[:, _NEXT]
         za, zb = qa[..., 2], qb[..., 2]
-        ina = za >= near
-        cross = ina != (zb >= near)
+        ina, inb = za >= near, zb >= near
+        cross = ina != inb
         t = np.divide(near - za, zb - za, out=np.zeros_like(za), where=cross)
-        n = qa.shape[0]
-        pts = np.empty((n, 4, 2, 3))
-        pts[:, :, 0] = qa
-        pts[:, :, 1] = qa + t[..., None] * (qb - qa)
-        keep = np.empty((n, 4, 2), bool)
-        keep[..., 0] = ina
-        keep[..., 1] = cross
-        keep = keep.reshape(n, 8)
-        idx = np.where(keep, _SLOTS, -1)
-        np.maximum.accumulate(idx, axis=1, out=idx)
-        idx = np.where(idx < 0, keep.argmax(axis=1)[:, None], idx) + self._offsets[:n]
-        pts = pts.reshape(-1, 3)[idx]
+        inter = qa + t[..., None] * (qb - qa)
+        entry = (inter * (inb & ~ina)[..., None]).sum(axis=1)  # (q, 3): the out -> in crossing
+        pts = np.empty((qa.shape[0], 4, 2, 3))
+        pts[:, :, 0] = np.where(ina[..., None], qa, entry[:, None])
+        pts[:, :, 1] = np.where(cross[..., None], inter, pts[:, :, 0])
+        pts = pts.reshape(-1, 8, 3)
         uv = pts[..., :2] / np.maximum(pts[..., 2:3], near) * self.f + self.c
+        keep = np.stack([ina, cross], axis=2).reshape(-1, 8)
         return uv, keep, ina.any(axis=1)
 
     def _guard_clip(self, uv: np.ndarray) -> np.ndarray | None:
