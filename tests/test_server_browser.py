@@ -94,6 +94,8 @@ def test_pause_stops_the_step_counter_and_play_restarts_it(page, lab):
     n = shown_step(page)
     time.sleep(1.0)
     assert shown_step(page) == n == lab.runtime.frame.step
+    page.get_by_role("button", name="Step").click()
+    wait_until(lambda: shown_step(page) == n + 1, what="one step")
     page.get_by_role("button", name="Play").click()
     wait_until(lambda: shown_step(page) > n + 3, what="the counter to run again")
 
@@ -124,6 +126,22 @@ def test_clicking_the_floor_and_dragging_the_gizmo_move_the_worlds_ball(page, la
     page.mouse.up()
     lab.runtime.wait_for(lambda f: abs(f.last.snapshot.ball[0] - (ball[0] + 0.6)) < 0.15
                          and abs(f.last.snapshot.ball[1] - ball[1]) < 0.15, timeout=15)
+
+
+def test_recording_starts_and_stops_from_the_page(page, lab, tmp_path):
+    from rerun.chunk import RrdReader
+
+    page.get_by_role("tab", name="Record").click()
+    path = tmp_path / "page.rrd"
+    row = page.locator("label:text-is('Recording file')").locator("xpath=../../..")
+    row.locator("input, textarea").first.fill(str(path))
+    page.get_by_role("button", name="Start").click()
+    page.get_by_text("recording", exact=True).first.wait_for(timeout=10000)
+    n = lab.runtime.frame.step
+    lab.runtime.wait_for(lambda f: f.step > n + 10)
+    page.get_by_role("button", name="Stop").click()
+    page.get_by_text(re.compile(r"closed: .*page\.rrd · \d+\.\d\d MB")).first.wait_for(timeout=10000)
+    assert "/world/robot" in {c.entity_path for c in RrdReader(str(path)).store().stream()}
 
 
 def test_a_bad_value_is_refused_with_a_message(page, lab):

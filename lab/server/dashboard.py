@@ -163,7 +163,8 @@ class Dashboard:
                              "or click the floor. Changes apply at the next control step.")
         with tabs.add_tab("Record", viser.Icon.DEVICE_FLOPPY):
             default = self.record_dir / f"session-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
-            self.record_path = gui.add_text("File (.rrd)", str(default))
+            self.record_path = gui.add_text("Recording file", str(default),
+                                            hint="a path ending in .rrd, in an existing folder")
             self.record_buttons = gui.add_button_group("Recording", ("Start", "Stop"))
             self.record_buttons.on_click(self._on_record_button)
             self.record_info = gui.add_markdown("not recording")
