@@ -19,6 +19,7 @@ KINDS: dict[str, str] = {
     "random-walk": "lab.experiments.random_walk",
     "pca-goal": "lab.experiments.pca_goal",
     "approach": "lab.experiments.approach",
+    "ch4": "lab.experiments.ch4",
 }
 
 

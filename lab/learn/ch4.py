@@ -1,0 +1,319 @@
+"""The chapter-4 agent: a multi-layered learning system that builds its own hierarchy (4.2, 4.3).
+
+The bottom layer's space is the goal's image centroid in the perspective and the omnidirectional camera,
+each on a 9 x 9 grid (162 representative states); its actions are the wheel torques on a 3 x 3 grid. The
+robot moves at random (a :class:`~lab.experiments.random_walk.RandomWalk`) while every module of every
+layer learns from the stream, the layers distribute their modules' goal states and new layers are stacked.
+Given a target situation (:class:`~lab.agent.SetTarget`) it follows the task strategy of 4.2.6 instead.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lab.agent import ClearTarget, SetExploration, SetTarget
+from lab.config import param
+from lab.errors import UserError
+from lab.experiments.random_walk import RandomWalk, WalkConfig
+from lab.learn import snapshots as snap
+from lab.learn.cq import Contribution, multilinear
+from lab.learn.hierarchy import Hierarchy, HierarchyParams, TaskStrategy
+from lab.learn.modules import LayerParams, ModuleEvent
+from lab.learn.spaces import CompositeSpace, ImageSpace
+from lab.sense.features import Centroid, centroid
+from lab.sense.senses import Percept
+from lab.sim import Step
+from lab.world.actions import torque_grid
+
+LAYER_NAMES = ("bottom", "middle", "upper", "top")
+
+
+@dataclass(frozen=True)
+class Ch4Config:
+    """[learner]: the multi-layered learning system of chapter 4 (4.2.2-4.2.6, 4.3.1)."""
+
+    obj: str = param("goal", "The object whose image centroid makes the bottom state (4.3: only the goal).",
+                     choices=("goal", "ball"))
+    cameras: tuple[str, ...] = param(("perspective", "omni"), "Cameras of the bottom space, in priority order.")
+    perspective_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the perspective image.",
+                                              lo=2, hi=64)
+    omni_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the omni image.", lo=2, hi=64)
+    lost_states: bool = param(False, "Add 'lost into the left / right' states to each image space (5.5.1).")
+    composite: str = param("first", "How the cameras share a situation: 'first' seen camera takes it all, or "
+                           "'share' equally (see lab/learn/spaces.py).", choices=("first", "share"))
+    torque_grid: int = param(3, "Representative torques per wheel (4.3.1: 3, i.e. 3 x 3 actions).", lo=2, hi=9)
+    alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
+    gamma: float = param(0.9, "Discount per 30 ms step at the bottom layer.", lo=0.0, hi=1.0)
+    gamma_higher: float = param(0.8, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
+    neighbor: float = param(0.2, "T of 4.2.4 step 1 at the bottom: neighbours have a larger contribution.",
+                            lo=0.0, hi=1.0)
+    neighbor_higher: float = param(0.2, "T of 4.2.4 step 1 at higher layers.", lo=0.0, hi=1.0)
+    add_below: float = param(0.3, "4.2.4 step 5: the others' activations are 'low' below this (bottom).",
+                             lo=0.0, hi=1.0)
+    add_below_higher: float = param(0.3, "4.2.4 step 5 at higher layers.", lo=0.0, hi=1.0)
+    delete_above: float = param(0.8, "4.2.4 step 6: the others' activations are 'high' above this (bottom).",
+                                lo=0.0, hi=1.0)
+    delete_above_higher: float = param(0.8, "4.2.4 step 6 at higher layers.", lo=0.0, hi=1.0)
+    move_margin: float = param(0.05, "4.2.4 step 7: move only to a neighbour this much less activated.",
+                               lo=0.0, hi=1.0)
+    replay: int = param(2000, "Recent transitions a module just added is trained on (0: none).", lo=0,
+                        hi=100000)
+    replay_sweeps: int = param(60, "Batch sweeps of eq. 4.4 over those transitions.", lo=0, hi=10000)
+    replay_on_move: bool = param(False, "Also retrain a moved module on the replay (else it keeps its values).")
+    max_modules: int = param(200, "Most modules per layer.", lo=1, hi=10000)
+    pattern_floor: float = param(0.05, "Lower goal state activations below this are left out of a higher "
+                                 "layer's state.", lo=0.0, hi=1.0)
+    hysteresis: float = param(0.02, "A higher layer's state changes when another lower module's activation "
+                              "exceeds the dominant one's by this.", lo=0.0, hi=1.0)
+    hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
+    reached_activation: float = param(0.9, "A commanded lower module has reached its goal above this g.",
+                                      lo=0.0, hi=1.0)
+    max_layers: int = param(6, "Most layers.", lo=1, hi=20)
+    layer_every: int = param(10000, "Bottom steps between checks whether to add a layer (4.2.5).", lo=1)
+    record: int = param(5000, "Transitions of the top layer kept to grow a new layer on.", lo=1, hi=1000000)
+    handle_threshold: float = param(0.3, "4.2.6: a module can handle the situation if its goal state "
+                                    "activation there exceeds this.", lo=0.0, hi=1.0)
+    epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
+    learn_in_task: bool = param(False, "Keep learning (and distributing) while pursuing a target.")
+
+    def check(self) -> str:
+        bad = [c for c in self.cameras if c not in ("perspective", "omni")]
+        if bad or not self.cameras:
+            return f"cameras = {list(self.cameras)}: each must be 'perspective' or 'omni'"
+        if len(set(self.cameras)) != len(self.cameras):
+            return f"cameras = {list(self.cameras)}: a camera is listed twice"
+        return ""
+
+    def hierarchy_params(self) -> HierarchyParams:
+        common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
+                      replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
+                      max_modules=self.max_modules)
+        bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
+                             delete_above=self.delete_above, **common)
+        higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,
+                             add_below=self.add_below_higher, delete_above=self.delete_above_higher, **common)
+        return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
+                               hysteresis=self.hysteresis, hold_cap=self.hold_cap,
+                               reached_activation=self.reached_activation, max_layers=self.max_layers,
+                               layer_every=self.layer_every, record=self.record,
+                               handle_threshold=self.handle_threshold)
+
+
+def bottom_space(cfg: Ch4Config) -> CompositeSpace:
+    grids = {"perspective": cfg.perspective_grid, "omni": cfg.omni_grid}
+    return CompositeSpace([ImageSpace(c, cfg.obj, *grids[c], lost_states=cfg.lost_states) for c in cfg.cameras],
+                          mode=cfg.composite)
+
+
+class Ch4Agent:
+    """The multi-layered learning system as an :class:`~lab.agent.Agent`."""
+
+    name = "ch4"
+
+    def __init__(self, cfg: Ch4Config, walk: WalkConfig, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+        self.space = bottom_space(cfg)
+        self.torques = torque_grid(cfg.torque_grid)
+        self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
+        self.strategy = TaskStrategy(cfg.handle_threshold)
+        self.walk = RandomWalk(walk, rng)
+        self.epsilon = cfg.epsilon
+        self.learning = True  # learn and distribute while exploring
+        self.obs: dict[str, Centroid] = {}
+        self.target_obs: dict[str, Centroid] | None = None
+        self.last_action: Contribution | None = None
+        self.last_torques = np.zeros(2)
+        self.step_count = 0
+        self.events: deque[str] = deque(maxlen=50)
+        self.new_events: list[ModuleEvent | str] = []  # since the last act(): for the run's recorder
+
+    # -- the loop's side ------------------------------------------------------------------------------------
+    def observe(self, percept: Percept | None) -> dict[str, Centroid]:
+        """The bottom layer's features: the object's centroid in each camera of the space."""
+        if percept is None:
+            return {}
+        return {p.key: centroid(percept, p.camera, p.obj) for p in self.space.parts if p.camera in percept.views}
+
+    def begin_trial(self, step: Step) -> None:
+        self.h.begin()
+        self.walk.begin_trial(step)
+        self.obs = self.observe(step.percept)
+        self.last_action = None
+        self.h.observe(self.space.contribution(self.obs), None, learn=False)
+
+    def act(self, step: Step) -> np.ndarray:
+        return self.act_on(self.observe(step.percept))
+
+    def act_on(self, obs: dict[str, Centroid]) -> np.ndarray:
+        """One control step from the bottom features: learn, distribute, stack; then choose the torques."""
+        self.obs = obs
+        s0 = self.space.contribution(obs)
+        pursuing = self.strategy.target is not None
+        learn = self.learning and (not pursuing or self.cfg.learn_in_task)
+        self.new_events = self.h.observe(s0, self.last_action, learn=learn)
+        self.step_count += 1
+        for e in self.new_events:
+            self.events.append(f"step {self.step_count}: {self.describe(e)}")
+        torques = None
+        if pursuing:
+            d = self.strategy.decide(self.h)
+            if d.action is not None and not (self.epsilon > 0 and self.rng.random() < self.epsilon):
+                torques = np.clip(d.action @ self.torques, -1.0, 1.0)
+        if torques is None:
+            torques = self.walk.act()
+        self.last_torques = np.array(torques, float)
+        n = self.cfg.torque_grid
+        self.last_action = multilinear(((self.last_torques[0] + 1) / 2, (self.last_torques[1] + 1) / 2), (n, n))
+        return self.last_torques
+
+    def end_trial(self, step: Step) -> None:
+        pass
+
+    def describe(self, e: ModuleEvent | str) -> str:
+        if isinstance(e, str):
+            return e
+        where = self.describe_state(e.layer, e.goal)
+        if e.kind == "moved":
+            return f"layer {e.layer}: module {e.module} moved {self.describe_state(e.layer, e.old_goal)} -> {where}"
+        return f"layer {e.layer}: module {e.module} {e.kind} at {where}"
+
+    def describe_state(self, layer: int, key: int | None) -> str:
+        if key is None:
+            return "?"
+        if layer > 0:
+            return f"module {key} of layer {layer - 1}"
+        part, i = self.space.locate(key)
+        p = self.space.parts[int(part)]
+        x, y = p.xy(int(i))
+        return f"{p.camera} ({x:.2f}, {y:.2f})" if np.isfinite(x) else f"{p.camera} lost {'LR'[int(i) % 2]}"
+
+    # -- the task (4.2.6) ------------------------------------------------------------------------------------
+    def set_target(self, obs: dict[str, Centroid]) -> None:
+        t = self.space.contribution(obs)
+        if t is None:
+            raise UserError("target: the object is not seen in any camera of the bottom space")
+        self.target_obs = dict(obs)
+        self.strategy.target = t
+        self.events.append(f"step {self.step_count}: target set at "
+                           + ", ".join(f"{k} ({c.x:.2f}, {c.y:.2f})" for k, c in obs.items() if c.seen))
+
+    def nearest_state(self, obs: dict[str, Centroid]) -> int | None:
+        """The representative state with the largest contribution in a situation (None: nothing seen)."""
+        s = self.space.contribution(obs)
+        return None if s is None else int(s.idx[np.argmax(s.w)])
+
+    def is_reached(self, percept: Percept) -> bool:
+        """The task's end (for ``Simulation.is_reached``): the situation's nearest representative state is
+        the target's."""
+        if self.target_obs is None:
+            return False
+        now = self.nearest_state(self.observe(percept))
+        return now is not None and now == self.nearest_state(self.target_obs)
+
+    def handle(self, command: object) -> bool:
+        if isinstance(command, SetExploration):
+            e = command.epsilon
+            if not isinstance(e, (int, float)) or isinstance(e, bool) or not 0.0 <= float(e) <= 1.0:
+                raise UserError(f"exploration rate = {e!r}: must be a number in [0, 1]")
+            self.epsilon = float(e)
+            return True
+        if isinstance(command, ClearTarget):
+            self.strategy.target = None
+            self.target_obs = None
+            self.events.append(f"step {self.step_count}: target cleared")
+            return True
+        if isinstance(command, SetTarget):
+            if command.from_current:
+                if not any(c.seen for c in self.obs.values()):
+                    raise UserError("target from the current situation: the robot does not see the "
+                                    f"{self.cfg.obj} now")
+                self.set_target(self.obs)
+                return True
+            keys = self.space.keys
+            obs = {}
+            for k, xy in dict(command.centroids).items():
+                if k not in keys:
+                    raise UserError(f"target: unknown image space {k!r}; allowed: " + ", ".join(keys))
+                try:
+                    x, y = (float(v) for v in xy)
+                except (TypeError, ValueError):
+                    raise UserError(f"target {k} = {xy!r}: must be a pair (x, y) of numbers in [0, 1]") from None
+                if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
+                    raise UserError(f"target {k} = ({x:g}, {y:g}): x and y must be in [0, 1]")
+                obs[k] = Centroid(True, x, y, 0)
+            if not obs:
+                raise UserError("target: give a centroid for at least one of " + ", ".join(keys))
+            self.set_target(obs)
+            return True
+        return False
+
+    # -- reading ----------------------------------------------------------------------------------------------
+    def snapshot(self) -> snap.HierarchySnapshot:
+        d = self.strategy.last if self.strategy.target is not None else None
+        layers = []
+        for k, layer in enumerate(self.h.layers):
+            g = self.h.g[k] if k < len(self.h.g) and self.h.g[k].size == layer.n_modules else np.zeros(
+                layer.n_modules)
+            b = np.zeros(layer.n_modules)
+            active = None
+            if d is not None and k < len(d.behavior) and d.behavior[k].size == layer.n_modules:
+                b = d.behavior[k].copy()
+                if d.active[k] is not None:
+                    active = int(layer.ids[d.active[k]])
+            name = LAYER_NAMES[k] if len(self.h.layers) == 4 else ("bottom" if k == 0 else f"layer {k}")
+            layers.append(snap.LayerSnapshot(k, name, layer.n_states, layer.n_actions, layer.ids.copy(),
+                                             layer.goals.copy(), g.copy(), b, active, (k - 1,) if k else ()))
+        bottom = self.h.layers[0]
+        part, local = self.space.locate(bottom.goals) if bottom.n_modules else (np.zeros(0, int), np.zeros(0, int))
+        spaces = []
+        for j, p in enumerate(self.space.parts):
+            sel = part == j
+            c = self.obs.get(p.key)
+            spaces.append(snap.ImageSpace(p.camera, p.obj, (p.nx, p.ny), bottom.ids[sel].copy(),
+                                          p.xy(local[sel]).reshape(-1, 2),
+                                          (c.x, c.y) if c is not None and c.seen else None))
+        target = None
+        if self.target_obs is not None:
+            target = {k: (c.x, c.y) for k, c in self.target_obs.items() if c.seen}
+        return snap.HierarchySnapshot(
+            step=self.step_count, layers=tuple(layers), spaces=tuple(spaces),
+            q_table_sizes=tuple(int(layer.Q.size) for layer in self.h.layers), target=target,
+            strategy=d.chain if d is not None else (), events=tuple(self.events))
+
+    def modules_per_layer(self) -> list[int]:
+        return [layer.n_modules for layer in self.h.layers]
+
+    # -- save / restore -------------------------------------------------------------------------------------
+    def save(self) -> dict[str, Any]:
+        def obs_state(o: dict[str, Centroid] | None):
+            return None if o is None else {k: (c.seen, c.x, c.y, c.lost) for k, c in o.items()}
+
+        la = self.last_action
+        return {"hierarchy": self.h.save(), "walk": self.walk.save(), "rng": self.rng.bit_generator.state,
+                "epsilon": self.epsilon, "learning": self.learning, "obs": obs_state(self.obs),
+                "target_obs": obs_state(self.target_obs), "step_count": self.step_count,
+                "last_action": None if la is None else (la.idx.copy(), la.w.copy()),
+                "last_torques": self.last_torques.copy(), "events": list(self.events)}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        def obs_of(o):
+            return None if o is None else {k: Centroid(bool(v[0]), float(v[1]), float(v[2]), int(v[3]))
+                                           for k, v in o.items()}
+
+        self.h.restore(state["hierarchy"])
+        self.walk.restore(state["walk"])
+        self.rng.bit_generator.state = state["rng"]
+        self.epsilon, self.learning = float(state["epsilon"]), bool(state["learning"])
+        self.obs = obs_of(state["obs"]) or {}
+        self.target_obs = obs_of(state["target_obs"])
+        self.strategy.target = None if self.target_obs is None else self.space.contribution(self.target_obs)
+        self.step_count = int(state["step_count"])
+        la = state["last_action"]
+        self.last_action = None if la is None else Contribution(np.array(la[0]), np.array(la[1]))
+        self.last_torques = np.array(state["last_torques"], float)
+        self.events = deque(state["events"], maxlen=50)

@@ -1,0 +1,355 @@
+"""The multi-layered learning system (4.2.3, 4.2.5, 4.2.6; Fig. 5.2): layers stacked on layers.
+
+Layer 0 sees the bottom situation (a contribution vector over the image grids) and acts with wheel torques.
+Layer k+1's state is the normalised pattern of the goal state activations of layer k's modules; its
+representative actions are behavior activations of layer k's modules (4.2.3).
+
+*Time in a higher layer.* A higher layer's action lasts until its state changes -- the lower module with
+the highest goal state activation (the *dominant* one: the region the robot is in, Fig. 5.2) changes --
+or the activated lower module reaches its goal, or a cap of lower steps. That interval is one transition
+of the higher layer. While the robot only explores, the executed higher action is inferred from the
+transition: "a motion to a close region as a behavior" (Fig. 5.2), i.e. the behavior activation of the lower
+module whose region the robot moved into. When a higher module is in control, it is the behavior
+activation that module sent.
+
+*Stacking (4.2.5).* Layers are added while the top layer has more than one module. The top layer's
+transitions are recorded even before a layer exists above it, so a new layer is grown by running its
+learning and self-distribution over that record (our choice: the thesis does not say how a new layer
+starts). A layer built on a single module has a single state and nothing to learn; layers above a layer
+with at most one module are removed.
+
+*Task strategy (4.2.6).* :class:`TaskStrategy`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lab.learn.cq import Contribution
+from lab.learn.modules import Layer, LayerParams, ModuleEvent
+from lab.learn.snapshots import Escalation
+from lab.learn.spaces import activation_pattern
+
+
+@dataclass(frozen=True)
+class HierarchyParams:
+    """How the layers are built and clocked (4.2.3, 4.2.5) and how a task is pursued (4.2.6)."""
+
+    bottom: LayerParams = field(default_factory=LayerParams)
+    higher: LayerParams = field(default_factory=lambda: LayerParams(gamma=0.8))
+    pattern_floor: float = 0.05  # lower activations below this are left out of a higher state
+    hysteresis: float = 0.02  # the dominant lower module changes only if another's g is this much higher
+    hold_cap: int = 300  # most bottom steps one higher action lasts
+    reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
+    max_layers: int = 6
+    layer_every: int = 5000  # bottom steps between checks whether to add (or remove) a layer
+    record: int = 5000  # transitions of the top layer's clock kept to grow a new layer on
+    handle_threshold: float = 0.3  # 4.2.6: a module can handle the situation if its g there is above this
+
+
+@dataclass
+class Segment:
+    """One running action of a higher layer (keys are lower module ids)."""
+
+    start_keys: np.ndarray
+    start_w: np.ndarray
+    dominant: int  # lower module id
+    length: int = 0
+    command: int | None = None  # lower module id commanded by a module of this layer, if any
+    commander: int | None = None  # id of that module
+
+    def state(self) -> dict[str, Any]:
+        return {"start_keys": self.start_keys.copy(), "start_w": self.start_w.copy(), "dominant": self.dominant,
+                "length": self.length, "command": self.command, "commander": self.commander}
+
+
+Transition = tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]  # s keys, s w, action key, s' keys, s' w
+
+
+class Clock:
+    """The time of higher layer k: turns the lower layer's activations into transitions of layer k."""
+
+    def __init__(self, record: int):
+        self.seg: Segment | None = None
+        self.record: deque[Transition] = deque(maxlen=max(record, 1))
+
+    def tick(self, p: Contribution | None, g: np.ndarray, lower_ids: np.ndarray,
+             params: HierarchyParams) -> Transition | None:
+        """Advance one bottom step; returns the finished transition of layer k, if one finished."""
+        if p is None:
+            self.seg = None
+            return None
+        dom = int(np.argmax(g))
+        seg = self.seg
+        cur = np.flatnonzero(lower_ids == seg.dominant) if seg is not None else np.zeros(0, int)
+        if seg is None or cur.size == 0:
+            self.seg = Segment(lower_ids[p.idx], p.w, int(lower_ids[dom]))
+            return None
+        cur = int(cur[0])
+        seg.length += 1
+        changed = dom != cur and g[dom] > g[cur] + params.hysteresis
+        reached = False
+        if seg.command is not None:
+            ci = np.flatnonzero(lower_ids == seg.command)
+            reached = ci.size > 0 and g[ci[0]] >= params.reached_activation
+        if not (changed or reached or seg.length >= params.hold_cap):
+            return None
+        new_dom = dom if changed else cur
+        action = seg.command if seg.command is not None else int(lower_ids[new_dom])
+        tr = (seg.start_keys, seg.start_w, action, lower_ids[p.idx], p.w)
+        self.seg = Segment(lower_ids[p.idx], p.w, int(lower_ids[new_dom]))
+        return tr
+
+    def forget(self, lower_id: int) -> None:
+        """A lower module vanished: a running action that refers to it ends without a transition."""
+        if self.seg is not None and lower_id in (self.seg.dominant, self.seg.command):
+            self.seg = None
+
+
+class Hierarchy:
+    """Layers of learning modules over one bottom state space, learning from one stream of experience."""
+
+    def __init__(self, n_states: int, n_actions: int, params: HierarchyParams):
+        self.p = params
+        self.layers: list[Layer] = [Layer(0, np.arange(n_states), np.arange(n_actions), params.bottom)]
+        self.clocks: list[Clock | None] = [None, Clock(params.record)]  # clocks[k] drives layer k (k >= 1)
+        self.state: list[Contribution | None] = [None]  # each layer's current state
+        self.g: list[np.ndarray] = [np.zeros(0)]  # each layer's goal state activations now
+        self.prev: Contribution | None = None
+        self.steps = 0  # learning steps so far
+
+    # -- one step --------------------------------------------------------------------------------------
+    def begin(self) -> None:
+        """A new trial: no transition joins the last situation of the previous trial to the next."""
+        self.prev = None
+        for c in self.clocks[1:]:
+            c.seg = None
+
+    def observe(self, s0: Contribution | None, a0: Contribution | None, learn: bool = True,
+                distribute: bool = True) -> list[ModuleEvent | str]:
+        """The bottom situation after the executed action a0: learn (all modules of all layers, off-policy),
+        self-distribute, and update every layer's state and goal state activations."""
+        events: list[ModuleEvent | str] = []
+        bottom = self.layers[0]
+        if learn and self.prev is not None and s0 is not None and a0 is not None:
+            bottom.learn(self.prev, a0, s0)
+        if learn and distribute and s0 is not None:
+            ev = bottom.distribute(s0)
+            if ev is not None:
+                events += self._changed(ev)
+        self.prev = s0
+        self.state[0] = s0
+        self.g[0] = bottom.activations(s0)
+        for k in range(1, len(self.layers) + 1):
+            lower = self.layers[k - 1]
+            p = activation_pattern(self.g[k - 1], self.p.pattern_floor) if lower.n_modules else None
+            tr = self.clocks[k].tick(p, self.g[k - 1], lower.ids, self.p)
+            if tr is not None and learn:
+                if k < len(self.layers):
+                    events += self._learn_higher(k, tr, distribute)
+                else:
+                    self.clocks[k].record.append(tr)
+            if k < len(self.layers):
+                self.state[k] = p
+                self.g[k] = self.layers[k].activations(p)
+        if learn:
+            self.steps += 1
+            if self.steps % self.p.layer_every == 0:
+                events += self.restack()
+        return events
+
+    def _learn_higher(self, k: int, tr: Transition, distribute: bool) -> list[ModuleEvent | str]:
+        layer = self.layers[k]
+        sk, sw, akey, nk, nw = tr
+        self.clocks[k].record.append(tr)
+        s, a, s2 = layer.to_index(sk, sw), layer.to_index(np.array([akey]), np.ones(1), True), \
+            layer.to_index(nk, nw)
+        events: list[ModuleEvent | str] = []
+        if s is None or a is None or s2 is None:
+            return events
+        layer.learn(s, a, s2)
+        if distribute:
+            ev = layer.distribute(s2)
+            if ev is not None:
+                events += self._changed(ev)
+        return events
+
+    def _changed(self, ev: ModuleEvent) -> list[ModuleEvent | str]:
+        """Propagate a module change of layer k to layer k+1's states and actions (and further up)."""
+        out: list[ModuleEvent | str] = [ev]
+        k = ev.layer
+        if k + 1 < len(self.layers):
+            up = self.layers[k + 1]
+            if ev.kind == "added":
+                up.insert_key(ev.module)
+            elif ev.kind == "deleted":
+                self.clocks[k + 1].forget(ev.module)
+                for e in up.remove_key(ev.module):
+                    out += self._changed(e)
+        elif ev.kind == "deleted" and k + 1 < len(self.clocks):
+            self.clocks[k + 1].forget(ev.module)
+        return out
+
+    # -- stacking (4.2.5) --------------------------------------------------------------------------------
+    def restack(self) -> list[ModuleEvent | str]:
+        """Remove layers above a layer with at most one module; add a layer if the top has more than one."""
+        events: list[ModuleEvent | str] = []
+        for k in range(len(self.layers) - 1):
+            if self.layers[k].n_modules <= 1:
+                for j in range(len(self.layers) - 1, k, -1):
+                    events.append(f"layer {j} removed (layer {k} has {self.layers[k].n_modules} module)")
+                del self.layers[k + 1:]
+                del self.clocks[k + 2:]
+                del self.state[k + 1:]
+                del self.g[k + 1:]
+                break
+        top = self.layers[-1]
+        if top.n_modules > 1 and len(self.layers) < self.p.max_layers:
+            events += self.add_layer()
+        return events
+
+    def add_layer(self) -> list[ModuleEvent | str]:
+        """A new top layer on the current top's modules, grown on the record of the top's transitions."""
+        k = len(self.layers)
+        lower = self.layers[-1]
+        layer = Layer(k, lower.ids, lower.ids, self.p.higher)
+        self.layers.append(layer)
+        self.state.append(None)
+        self.g.append(np.zeros(0))
+        clock = self.clocks[k]
+        record = list(clock.record)
+        clock.record.clear()
+        self.clocks.append(Clock(self.p.record))
+        events: list[ModuleEvent | str] = [f"layer {k} added on {lower.n_modules} modules of layer {k - 1}"]
+        for tr in record:
+            events += self._learn_higher(k, tr, True)
+        return events
+
+    # -- save / restore -------------------------------------------------------------------------------------
+    def save(self) -> dict[str, Any]:
+        def contrib(c: Contribution | None):
+            return None if c is None else (c.idx.copy(), c.w.copy())
+
+        return {"layers": [layer.state() for layer in self.layers],
+                "clocks": [{"seg": c.seg.state() if c.seg else None,
+                            "record": [tuple(np.array(x) for x in t) for t in c.record]} for c in self.clocks[1:]],
+                "prev": contrib(self.prev), "steps": self.steps}
+
+    def restore(self, st: dict[str, Any]) -> None:
+        self.layers = [Layer.from_state(ls, self.p.bottom if i == 0 else self.p.higher)
+                       for i, ls in enumerate(st["layers"])]
+        self.clocks = [None]
+        for cs in st["clocks"]:
+            c = Clock(self.p.record)
+            if cs["seg"] is not None:
+                s = cs["seg"]
+                c.seg = Segment(np.array(s["start_keys"]), np.array(s["start_w"]), int(s["dominant"]),
+                                int(s["length"]), s["command"], s["commander"])
+            c.record.extend((np.array(t[0]), np.array(t[1]), int(t[2]), np.array(t[3]), np.array(t[4]))
+                            for t in cs["record"])
+            self.clocks.append(c)
+        self.prev = None if st["prev"] is None else Contribution(np.array(st["prev"][0]), np.array(st["prev"][1]))
+        self.steps = int(st["steps"])
+        self.state = [None] * len(self.layers)
+        self.g = [np.zeros(layer.n_modules) for layer in self.layers]
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Recompute every layer's state and activations from the bottom situation (no learning)."""
+        self.state[0] = self.prev
+        self.g[0] = self.layers[0].activations(self.prev)
+        for k in range(1, len(self.layers)):
+            lower = self.layers[k - 1]
+            p = activation_pattern(self.g[k - 1], self.p.pattern_floor) if lower.n_modules else None
+            self.state[k] = p
+            self.g[k] = self.layers[k].activations(p)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the task strategy decided at one step."""
+
+    chain: tuple[Escalation, ...]  # bottom first
+    active: tuple[int | None, ...]  # module index activated in each layer
+    behavior: tuple[np.ndarray, ...]  # behavior activation each layer's modules receive
+    action: np.ndarray | None  # the bottom action contribution (eq. 4.2) of the active bottom module
+
+
+class TaskStrategy:
+    """4.2.6: reach a target situation given in the bottom layer's space.
+
+    Find the module whose goal is nearest the target (the largest contribution of its goal state in the
+    target, then the highest goal state activation at the target); if its Q at the current situation
+    exceeds the threshold it is activated; otherwise the target moves to the higher layer -- the
+    representative state of that module -- and the search repeats there. Our reading of "its Q": the
+    normalised Q, i.e. its goal state activation g at the current situation, so one threshold serves every
+    layer. If no layer can handle the situation the top layer's nearest module is activated anyway. One
+    module per layer is active; an active higher module sends the behavior activation of eq. 4.2 (the lower
+    module with the largest weight) and keeps it until its layer's action ends (see :class:`Clock`).
+    The search is redone every step, so control returns down as soon as a lower module can handle it.
+    """
+
+    def __init__(self, threshold: float):
+        self.threshold = threshold
+        self.target: Contribution | None = None
+        self.last: Decision | None = None
+
+    @staticmethod
+    def nearest(layer: Layer, t: Contribution) -> int:
+        at_goal = t.dense(layer.n_states)[layer.goals]
+        return int(np.lexsort((-layer.activations(t), -at_goal))[0])
+
+    def decide(self, h: Hierarchy) -> Decision:
+        L = len(h.layers)
+        chain: list[Escalation] = []
+        cand: list[int] = []
+        t = self.target
+        handled = None
+        for k in range(L):
+            layer = h.layers[k]
+            if t is None or layer.n_modules == 0:
+                break
+            m = self.nearest(layer, t)
+            q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
+            ok = q >= self.threshold
+            cand.append(m)
+            chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok))
+            if ok:
+                handled = k
+                break
+            t = Contribution.one(m)
+        if handled is None and cand:
+            handled = len(cand) - 1
+            e = chain[-1]
+            chain[-1] = Escalation(e.layer, e.module, e.q, e.threshold, True)
+        active: list[int | None] = [None] * L
+        behavior = [np.zeros(layer.n_modules) for layer in h.layers]
+        action = None
+        if handled is not None:
+            active[handled] = cand[handled]
+            behavior[handled][cand[handled]] = 1.0
+            for k in range(handled, 0, -1):
+                m, layer, lower = active[k], h.layers[k], h.layers[k - 1]
+                p = h.state[k]
+                if p is None or lower.n_modules == 0:
+                    break
+                a_star = layer.policy(m, p)
+                seg = h.clocks[k].seg
+                j = None
+                if seg is not None and seg.command is not None and seg.commander == int(layer.ids[m]):
+                    hit = np.flatnonzero(lower.ids == seg.command)
+                    j = int(hit[0]) if hit.size else None
+                if j is None:
+                    j = int(np.argmax(a_star))
+                    if seg is not None:
+                        seg.command, seg.commander = int(lower.ids[j]), int(layer.ids[m])
+                behavior[k - 1] = a_star
+                active[k - 1] = j
+            if active[0] is not None and h.state[0] is not None:
+                action = h.layers[0].policy(active[0], h.state[0])
+        self.last = Decision(tuple(chain), tuple(active), tuple(behavior), action)
+        return self.last

@@ -1,0 +1,375 @@
+"""A layer of learning modules (4.2.1) with self-distributed goal states (4.2.4).
+
+All modules of a layer share the layer's representative states and actions; their Q-tables are one array
+``Q[modules, states, actions]``. Each module has its own goal state (a representative state) and is
+rewarded by the contribution of its goal state in the next situation (reward at its goal, 0 elsewhere), so
+its state value says how close the situation is to its goal (Fig. 4.2). Every module learns from every
+transition of the shared stream of experience, off-policy, in one vectorised step (eq. 4.4).
+
+Our reading where the thesis is silent: reaching its goal ends a module's task -- in eq. 4.4 the part of
+s' that is its goal state (its contribution there) is terminal -- so values lie in [0, 1] and do not
+depend on whether the robot can stay at the goal. The goal state activation is the state value normalised
+by the module's highest value at a representative state, g(s) = max Q(s) / max_i max_j Q_ij, clipped to
+[0, 1]: once learned that highest value is at its goal, so g = 1 there (4.2.1). (Normalising by the value
+at the goal state itself breaks down for goal states the robot only passes through or rarely visits: the
+value there is small and g saturates at 1 almost everywhere.)
+
+Representative states and actions are named by *keys*: at the bottom the key is the state index; at a
+higher layer the keys are the ids of the lower layer's modules (its representative states and actions,
+4.2.3), which come and go while the lower layer distributes itself. Keys are kept in increasing order, so
+that adding a module (a new, larger id) appends and deleting one removes a row or column in place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lab.learn import cq
+from lab.learn.cq import Batch, Contribution
+
+EPS = 1e-9
+
+
+class Replay:
+    """A ring of the most recent transitions of a layer, in keys, as padded arrays (padding weight 0)."""
+
+    def __init__(self, capacity: int, width: int, action_width: int):
+        self.capacity, self.width, self.action_width = capacity, width, action_width
+        z = np.zeros
+        self.s_k, self.s_w = z((capacity, width), np.int64), z((capacity, width))
+        self.a_k, self.a_w = z((capacity, action_width), np.int64), z((capacity, action_width))
+        self.n_k, self.n_w = z((capacity, width), np.int64), z((capacity, width))
+        self.size = 0
+        self.pos = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    @staticmethod
+    def _put(keys: np.ndarray, w: np.ndarray, k_out: np.ndarray, w_out: np.ndarray) -> None:
+        width = k_out.shape[0]
+        if keys.size > width:  # keep the largest contributions
+            top = np.argsort(-w, kind="stable")[:width]
+            keys, w = keys[top], w[top] / w[top].sum()
+        k_out[:] = 0
+        w_out[:] = 0.0
+        k_out[:keys.size] = keys
+        w_out[:keys.size] = w
+
+    def add(self, sk: np.ndarray, sw: np.ndarray, ak: np.ndarray, aw: np.ndarray, nk: np.ndarray,
+            nw: np.ndarray) -> None:
+        if self.capacity == 0:
+            return
+        i = self.pos
+        self._put(sk, sw, self.s_k[i], self.s_w[i])
+        self._put(ak, aw, self.a_k[i], self.a_w[i])
+        self._put(nk, nw, self.n_k[i], self.n_w[i])
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def rows(self) -> np.ndarray:
+        """Row numbers, oldest first."""
+        if self.size < self.capacity:
+            return np.arange(self.size)
+        return (np.arange(self.capacity) + self.pos) % self.capacity
+
+    def state(self) -> dict[str, Any]:
+        r = self.rows()
+        return {"s_k": self.s_k[r], "s_w": self.s_w[r], "a_k": self.a_k[r], "a_w": self.a_w[r],
+                "n_k": self.n_k[r], "n_w": self.n_w[r]}
+
+    def restore(self, st: dict[str, Any]) -> None:
+        n = min(len(st["s_k"]), self.capacity)
+        for name in ("s_k", "s_w", "a_k", "a_w", "n_k", "n_w"):
+            getattr(self, name)[:n] = np.asarray(st[name])[len(st[name]) - n:]
+        self.size, self.pos = n, n % self.capacity if self.capacity else 0
+
+
+@dataclass(frozen=True)
+class LayerParams:
+    """Learning and self-distribution parameters of one layer (4.2.2, 4.2.4)."""
+
+    alpha: float = 0.25  # learning rate of eq. 4.4
+    gamma: float = 0.99  # discount per transition of this layer
+    neighbor: float = 0.2  # T of step 1: representative states with a larger contribution are neighbours
+    add_below: float = 0.3  # step 5: "low" maximum of the others' goal state activations -> add a module
+    delete_above: float = 0.8  # step 6: "high" minimum of the others' activations -> delete the module
+    move_margin: float = 0.05  # step 7: move only if the others' activation there is this much lower
+    replay: int = 2000  # recent transitions a module just added (or moved) is trained on (0: none)
+    replay_sweeps: int = 60  # batch sweeps over them (value travels one transition per sweep)
+    replay_alpha: float = 0.5  # step of a batch sweep
+    replay_on_move: bool = True  # a moved module forgets and is retrained on the replay too
+    replay_width: int = 8  # representative states kept per remembered situation (largest contributions)
+    max_modules: int = 200  # never more modules than this
+
+
+@dataclass(frozen=True)
+class ModuleEvent:
+    """A change of a layer's modules (4.2.4)."""
+
+    kind: str  # "added", "moved" or "deleted"
+    layer: int
+    module: int  # module id
+    goal: int  # goal state key (after the change; the old goal for "deleted")
+    old_goal: int | None = None  # for "moved"
+
+
+class Layer:
+    """The learning modules of one layer and their goal states."""
+
+    def __init__(self, index: int, state_keys: np.ndarray, action_keys: np.ndarray, params: LayerParams):
+        self.index = index
+        self.p = params
+        self.state_keys = np.asarray(state_keys, dtype=np.int64).copy()
+        self.action_keys = np.asarray(action_keys, dtype=np.int64).copy()
+        S, A = len(self.state_keys), len(self.action_keys)
+        self.Q = np.zeros((0, S, A))
+        self.V = np.zeros((0, S))  # cache of max_j Q_ij (eq. 4.3 at the representative states)
+        self.vmax = np.zeros(0)  # cache of each module's highest V
+        self.goal_keys = np.zeros(0, dtype=np.int64)
+        self.goals = np.zeros(0, dtype=np.int64)  # goal state indices (derived from goal_keys)
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.next_id = 0
+        self.buffer = Replay(params.replay, params.replay_width, 1 if index else 4)
+        self.n_updates = 0
+
+    # -- sizes and keys ---------------------------------------------------------------------------------
+    @property
+    def n_modules(self) -> int:
+        return len(self.ids)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_keys)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.action_keys)
+
+    def _index(self, keys: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.searchsorted(table, keys)
+        pos = np.minimum(pos, max(len(table) - 1, 0))
+        ok = (table[pos] == keys) if len(table) else np.zeros(len(keys), bool)
+        return pos, ok
+
+    def to_index(self, keys: np.ndarray, w: np.ndarray, actions: bool = False) -> Contribution | None:
+        """A contribution given by keys -> by current indices (missing keys dropped, renormalised)."""
+        pos, ok = self._index(np.asarray(keys), self.action_keys if actions else self.state_keys)
+        if not ok.any():
+            return None
+        w = np.asarray(w)[ok]
+        if w.sum() <= 0:
+            return None
+        return Contribution(pos[ok], w / w.sum())
+
+    def module_index(self, module_id: int) -> int | None:
+        hit = np.flatnonzero(self.ids == module_id)
+        return int(hit[0]) if hit.size else None
+
+    # -- learning ---------------------------------------------------------------------------------------
+    def rewards(self, s_next: Contribution) -> np.ndarray:
+        """Each module's reward: the contribution of its goal state in the next situation -> (M,)."""
+        dense = np.zeros(self.n_states)
+        dense[s_next.idx] = s_next.w
+        return dense[self.goals]
+
+    def learn(self, s: Contribution, a: Contribution, s_next: Contribution, remember: bool = True) -> None:
+        """Every module learns from one transition (eq. 4.4), vectorised over modules."""
+        if remember and self.p.replay > 0:
+            self.buffer.add(self.state_keys[s.idx], s.w, self.action_keys[a.idx], a.w,
+                            self.state_keys[s_next.idx], s_next.w)
+        if self.n_modules == 0:
+            return
+        r = self.rewards(s_next)
+        cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma, terminal=r)
+        self.V[:, s.idx] = self.Q[:, s.idx, :].max(axis=2)
+        self.vmax = self.V.max(axis=1)
+        self.n_updates += 1
+
+    def goal_values(self) -> np.ndarray:
+        """V at each module's own goal state -> (M,)."""
+        return self.V[np.arange(self.n_modules), self.goals]
+
+    def _norm(self) -> np.ndarray:
+        """1 / the highest representative-state value of each module (0 for a module that knows nothing)."""
+        vm = self.vmax
+        return np.where(vm > EPS, 1.0 / np.maximum(vm, EPS), 0.0)
+
+    def activations(self, s: Contribution | None) -> np.ndarray:
+        """Goal state activation g of every module at a situation (4.2.1) -> (M,), g = 1 at the goal."""
+        if s is None or self.n_modules == 0:
+            return np.zeros(self.n_modules)
+        return np.minimum(cq.max_q(self.Q, s) * self._norm(), 1.0)
+
+    def state_activations(self, idx: np.ndarray) -> np.ndarray:
+        """Goal state activations at representative states -> (M, len(idx))."""
+        return np.minimum(self.V[:, idx] * self._norm()[:, None], 1.0)
+
+    def policy(self, m: int, s: Contribution) -> np.ndarray:
+        """Module m's optimal action contribution at s (eq. 4.2) -> (A,)."""
+        return cq.optimal_action(self.Q[m:m + 1], s)[0]
+
+    def q_at(self, m: int, s: Contribution) -> float:
+        """Module m's max Q at s (eq. 4.3)."""
+        return float(cq.max_q(self.Q[m:m + 1], s)[0])
+
+    # -- self-distribution of goal states (4.2.4) -----------------------------------------------------------
+    def distribute(self, s: Contribution) -> ModuleEvent | None:
+        """Steps 1-7 of 4.2.4 at the current situation s; at most one change per call.
+
+        1 neighbours: representative states whose contribution exceeds T; 2 none -> exit; 3 the query module:
+        one whose goal is a neighbour (the nearest, if several); 4 V_max^noquery: the highest goal state
+        activation of the other modules at each neighbour; 5 no query and max V^noquery low -> add a module
+        (its goal: the neighbour where V^noquery is lowest, ties to the nearest); 6 a query and min V^noquery
+        high -> delete it; 7 otherwise move the query's goal to the neighbour where V^noquery is lowest
+        (our choice: only if it is lower than at the current goal by move_margin, so goals do not jitter).
+        """
+        p = self.p
+        big = s.w > p.neighbor
+        nb = s.idx[big]
+        if nb.size == 0:
+            return None
+        w_nb = s.w[big]
+        M = self.n_modules
+        if M:
+            in_nb = np.isin(self.goals, nb)
+            query = None
+            if in_nb.any():
+                cand = np.flatnonzero(in_nb)
+                wgoal = np.array([w_nb[nb == self.goals[c]][0] for c in cand])
+                query = int(cand[np.argmax(wgoal)])
+            G = self.state_activations(nb)
+            others = np.delete(G, query, axis=0) if query is not None else G
+            vno = others.max(axis=0) if others.shape[0] else np.zeros(nb.size)
+        else:
+            query, vno = None, np.zeros(nb.size)
+        lowest = int(np.lexsort((-w_nb, vno))[0])  # lowest V^noquery, ties to the largest contribution
+        if query is None:
+            if vno.max() < p.add_below and M < p.max_modules:
+                return self.add(int(nb[lowest]))
+            return None
+        if vno.min() > p.delete_above:
+            return self.delete(query)
+        here = int(np.flatnonzero(nb == self.goals[query])[0])
+        if lowest != here and vno[here] - vno[lowest] > p.move_margin:
+            return self.move(query, int(nb[lowest]))
+        return None
+
+    def add(self, goal: int) -> ModuleEvent:
+        """A new module with its goal at representative state index `goal` (trained on the replay)."""
+        S, A = self.n_states, self.n_actions
+        self.Q = np.concatenate([self.Q, np.zeros((1, S, A))])
+        self.V = np.concatenate([self.V, np.zeros((1, S))])
+        self.vmax = np.append(self.vmax, 0.0)
+        self.goal_keys = np.append(self.goal_keys, self.state_keys[goal])
+        self.goals = np.append(self.goals, goal)
+        mid = self.next_id
+        self.ids = np.append(self.ids, mid)
+        self.next_id += 1
+        self.replay_module(self.n_modules - 1)
+        return ModuleEvent("added", self.index, mid, int(self.state_keys[goal]))
+
+    def move(self, m: int, goal: int) -> ModuleEvent:
+        """Move module m's goal to representative state index `goal` (retrained on the replay if
+        replay_on_move, else it keeps what it learned for its old goal)."""
+        old = int(self.goal_keys[m])
+        self.goal_keys[m] = self.state_keys[goal]
+        self.goals[m] = goal
+        if self.p.replay_on_move:
+            self.replay_module(m)
+        return ModuleEvent("moved", self.index, int(self.ids[m]), int(self.state_keys[goal]), old)
+
+    def delete(self, m: int) -> ModuleEvent:
+        """Remove module m (a row operation)."""
+        ev = ModuleEvent("deleted", self.index, int(self.ids[m]), int(self.goal_keys[m]))
+        self.Q = np.delete(self.Q, m, axis=0)
+        self.V = np.delete(self.V, m, axis=0)
+        self.vmax = np.delete(self.vmax, m)
+        self.goal_keys = np.delete(self.goal_keys, m)
+        self.goals = np.delete(self.goals, m)
+        self.ids = np.delete(self.ids, m)
+        return ev
+
+    def replay_module(self, m: int) -> None:
+        """Train module m alone, from scratch, on the remembered recent transitions.
+
+        The thesis does not say how a new (or moved) module gets its values; this is our choice, so that its
+        goal state activation means something at the next self-distribution decision. The replay is a few
+        batch sweeps of eq. 4.4 over the whole record (:func:`~lab.learn.cq.batch_update`); each sweep
+        carries the reward at the goal one transition further back.
+        """
+        self.Q[m] = 0.0
+        if len(self.buffer) and self.p.replay_sweeps > 0:
+            b = self.buffer
+            r = b.rows()
+            s_i, s_w = self._pad_index(b.s_k[r], b.s_w[r], self.state_keys)
+            a_i, a_w = self._pad_index(b.a_k[r], b.a_w[r], self.action_keys)
+            n_i, n_w = self._pad_index(b.n_k[r], b.n_w[r], self.state_keys)
+            ok = (s_w.sum(1) > 0) & (a_w.sum(1) > 0) & (n_w.sum(1) > 0)
+            if ok.any():
+                batch = Batch.make(s_i[ok], s_w[ok], a_i[ok], a_w[ok], n_i[ok], n_w[ok], self.n_states,
+                                   self.n_actions)
+                reward = (n_w[ok] * (n_i[ok] == self.goals[m])).sum(axis=1)
+                Qm = self.Q[m]
+                for _ in range(self.p.replay_sweeps):
+                    if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward) < 1e-6:
+                        break
+        self.V[m] = self.Q[m].max(axis=1)
+        self.vmax = self.V.max(axis=1)
+
+    @staticmethod
+    def _pad_index(keys: np.ndarray, w: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Padded key arrays -> current indices; missing keys get weight 0; rows renormalised."""
+        pos = np.minimum(np.searchsorted(table, keys), max(len(table) - 1, 0))
+        ok = (table[pos] == keys) & (w > 0) if len(table) else np.zeros(keys.shape, bool)
+        w = np.where(ok, w, 0.0)
+        tot = w.sum(axis=1, keepdims=True)
+        return np.where(ok, pos, 0), np.divide(w, tot, out=np.zeros_like(w), where=tot > 0)
+
+    # -- the lower layer changed (higher layers only, 4.2.3) --------------------------------------------------
+    def insert_key(self, key: int) -> None:
+        """A new lower module: a new representative state and action (appended; its key is the largest)."""
+        M, S, A = self.Q.shape
+        self.Q = np.concatenate([self.Q, np.zeros((M, 1, A))], axis=1)
+        self.Q = np.concatenate([self.Q, np.zeros((M, S + 1, 1))], axis=2)
+        self.state_keys = np.append(self.state_keys, key)
+        self.action_keys = np.append(self.action_keys, key)
+        self.V = self.Q.max(axis=2)
+        self.vmax = self.V.max(axis=1)
+
+    def remove_key(self, key: int) -> list[ModuleEvent]:
+        """A lower module was deleted: drop its state and action; modules whose goal it was are deleted."""
+        events = [self.delete(m) for m in np.flatnonzero(self.goal_keys == key)[::-1]]
+        si = np.flatnonzero(self.state_keys == key)
+        ai = np.flatnonzero(self.action_keys == key)
+        self.Q = np.delete(np.delete(self.Q, si, axis=1), ai, axis=2)
+        self.state_keys = np.delete(self.state_keys, si)
+        self.action_keys = np.delete(self.action_keys, ai)
+        self.goals = np.searchsorted(self.state_keys, self.goal_keys).astype(np.int64)
+        self.V = self.Q.max(axis=2) if self.n_actions else np.zeros(self.Q.shape[:2])
+        self.vmax = self.V.max(axis=1) if self.n_states else np.zeros(self.n_modules)
+        return events
+
+    # -- save / restore -----------------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {"index": self.index, "state_keys": self.state_keys.copy(), "action_keys": self.action_keys.copy(),
+                "Q": self.Q.copy(), "goal_keys": self.goal_keys.copy(), "ids": self.ids.copy(),
+                "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state()}
+
+    @classmethod
+    def from_state(cls, st: dict[str, Any], params: LayerParams) -> Layer:
+        layer = cls(st["index"], st["state_keys"], st["action_keys"], params)
+        layer.Q = np.array(st["Q"], dtype=float).reshape(len(st["ids"]), len(st["state_keys"]),
+                                                          len(st["action_keys"]))
+        layer.V = layer.Q.max(axis=2) if layer.n_actions else np.zeros(layer.Q.shape[:2])
+        layer.vmax = layer.V.max(axis=1) if layer.n_states else np.zeros(layer.Q.shape[0])
+        layer.goal_keys = np.array(st["goal_keys"], dtype=np.int64)
+        layer.goals = np.searchsorted(layer.state_keys, layer.goal_keys).astype(np.int64)
+        layer.ids = np.array(st["ids"], dtype=np.int64)
+        layer.next_id = int(st["next_id"])
+        layer.n_updates = int(st["n_updates"])
+        layer.buffer.restore(st["buffer"])
+        return layer

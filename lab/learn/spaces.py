@@ -1,0 +1,151 @@
+"""State spaces of the layers (4.2.3, 4.3.1; 5.3): how a situation becomes a contribution vector.
+
+* :class:`ImageSpace` -- the bottom layer's space on one camera: an object's normalised image centroid on an
+  nx x ny grid of representative states over [0, 1]^2 (4.3.1: 9 x 9), optionally with two extra states
+  "lost into the left / right" (5.5.1: 9 x 9 + 2 = 83).
+* :class:`CompositeSpace` -- several image spaces side by side (4.3.1: perspective + omni = 162
+  representative states). A part without lost states is absent while its object is not seen. How the
+  parts present share a situation's unit of contribution is the composite's ``mode``:
+
+  - ``"first"`` (our choice for 4.3): the first part present in the given order takes it all -- the
+    perspective camera's finer view of the goal, when it has one, else the omnidirectional view. Every
+    representative state is then a whole situation, so a module's value at its goal state is the value
+    of being at its goal and g = V / V(goal) is a fair normalisation.
+  - ``"share"``: every part present takes an equal share (an additive composite). With two cameras that
+    both see the goal, a representative state is then half a situation; the values at single
+    representative states stay small and g = V / V(goal) saturates, which is why 4.3 does not use it.
+* :func:`activation_pattern` -- a higher layer's state (4.2.3): the normalised pattern of the goal state
+  activations of the lower layer's modules. :func:`complementary` and :func:`multiplicative` combine the
+  patterns of several lower layers (5.3.2, 5.3.1) for chapter 5.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from lab.learn.cq import Contribution, multilinear
+from lab.sense.features import Centroid
+
+
+@dataclass(frozen=True)
+class ImageSpace:
+    """One camera's image of one object as a grid of representative states (row-major, x fastest)."""
+
+    camera: str
+    obj: str
+    nx: int = 9
+    ny: int = 9
+    lost_states: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.camera}/{self.obj}"
+
+    @property
+    def n(self) -> int:
+        return self.nx * self.ny + (2 if self.lost_states else 0)
+
+    def contribution(self, c: Centroid | None) -> Contribution | None:
+        """Multilinear weights of the centroid's cell; a lost object -> its lost state (None without them)."""
+        if c is not None and c.seen:
+            return multilinear((c.y, c.x), (self.ny, self.nx))
+        if not self.lost_states:
+            return None
+        g = self.nx * self.ny
+        if c is not None and c.lost:
+            return Contribution.one(g if c.lost < 0 else g + 1)
+        return Contribution(np.array([g, g + 1]), np.array([0.5, 0.5]))  # lost, side unknown
+
+    def xy(self, i: np.ndarray | int) -> np.ndarray:
+        """Image coordinates (x, y) in [0, 1]^2 of representative states (NaN for the lost states)."""
+        i = np.asarray(i)
+        grid = i < self.nx * self.ny
+        x = np.where(grid, (i % self.nx) / (self.nx - 1), np.nan)
+        y = np.where(grid, (i // self.nx) / (self.ny - 1), np.nan)
+        return np.stack([x, y], axis=-1)
+
+    def cell(self, c: Centroid) -> int:
+        """The representative state nearest a seen centroid."""
+        ix = int(np.rint(min(max(c.x, 0.0), 1.0) * (self.nx - 1)))
+        iy = int(np.rint(min(max(c.y, 0.0), 1.0) * (self.ny - 1)))
+        return iy * self.nx + ix
+
+
+class CompositeSpace:
+    """Image spaces side by side; representative state index = the part's offset + its own index."""
+
+    def __init__(self, parts: Sequence[ImageSpace], mode: str = "first"):
+        if mode not in ("first", "share"):
+            raise ValueError(f"composite mode must be 'first' or 'share', got {mode!r}")
+        self.mode = mode
+        self.parts = tuple(parts)
+        sizes = [p.n for p in self.parts]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        self.n = int(sum(sizes))
+        self.keys = tuple(p.key for p in self.parts)
+
+    def contribution(self, obs: Mapping[str, Centroid | None]) -> Contribution | None:
+        """The situation's contribution vector (see ``mode``); None if no part is present."""
+        got = []
+        for part, off in zip(self.parts, self.offsets, strict=True):
+            if part.key not in obs:
+                continue
+            c = part.contribution(obs[part.key])
+            if c is not None:
+                got.append((c, off))
+                if self.mode == "first":
+                    break
+        if not got:
+            return None
+        if len(got) == 1:
+            c, off = got[0]
+            return Contribution(c.idx + off, c.w)
+        share = 1.0 / len(got)
+        return Contribution(np.concatenate([c.idx + off for c, off in got]),
+                            np.concatenate([c.w * share for c, _ in got]))
+
+    def locate(self, i: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """(part index, index within the part) of representative states."""
+        i = np.asarray(i)
+        part = np.searchsorted(self.offsets, i, side="right") - 1
+        return part, i - self.offsets[part]
+
+    def points(self) -> np.ndarray:
+        """(n, 3): part index, x, y of every representative state (x, y NaN for lost states)."""
+        out = np.empty((self.n, 3))
+        for k, (p, off) in enumerate(zip(self.parts, self.offsets, strict=True)):
+            out[off:off + p.n, 0] = k
+            out[off:off + p.n, 1:] = p.xy(np.arange(p.n))
+        return out
+
+    def grid_distance(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Chebyshev distance in grid steps between representative states (inf across parts / lost states)."""
+        pts = self.points()
+        a, b = pts[np.asarray(i)], pts[np.asarray(j)]
+        steps = np.array([[p.nx - 1, p.ny - 1] for p in self.parts], float)
+        same = a[..., 0] == b[..., 0]
+        sc = steps[a[..., 0].astype(int)]
+        d = np.max(np.abs(a[..., 1:] - b[..., 1:]) * sc, axis=-1)
+        return np.where(same & np.isfinite(d), d, np.inf)
+
+
+def activation_pattern(g: np.ndarray, floor: float = 0.0) -> Contribution | None:
+    """A higher layer's state (4.2.3): the lower modules' goal state activations g, those >= floor kept,
+    normalised to sum one. None when no lower module is active."""
+    return Contribution.from_dense(np.clip(g, 0.0, None), floor)
+
+
+def complementary(patterns: Sequence[np.ndarray]) -> np.ndarray:
+    """5.3.2: several lower layers' activations side by side (n + m states), as one pattern (to normalise)."""
+    return np.concatenate([np.asarray(p, float) for p in patterns])
+
+
+def multiplicative(patterns: Sequence[np.ndarray]) -> np.ndarray:
+    """5.3.1: the direct product of several lower layers' activations (n x m states, row-major)."""
+    out = np.ones(1)
+    for p in patterns:
+        out = np.multiply.outer(out, np.asarray(p, float)).ravel()
+    return out
