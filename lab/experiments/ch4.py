@@ -24,8 +24,7 @@ import numpy as np
 from lab.agent import SetTarget
 from lab.config import Scenario, param
 from lab.experiments.base import RunContext, draw_field, pyplot, save_figure, write_csv, write_json
-from lab.experiments.random_walk import WalkConfig
-from lab.learn.ch4 import Ch4Agent, Ch4Config
+from lab.learn.ch4 import Ch4Agent, Ch4Config, ExploreConfig
 from lab.sim import Simulation, seeded
 from lab.world.physics import Pose
 
@@ -62,11 +61,11 @@ class ReachConfig:
         return ""
 
 
-SECTIONS = {"learner": Ch4Config, "walk": WalkConfig, "reach": ReachConfig}
+SECTIONS = {"learner": Ch4Config, "explore": ExploreConfig, "reach": ReachConfig}
 
 
 def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch4Agent:
-    return Ch4Agent(scenario.learner, scenario.walk, rng)
+    return Ch4Agent(scenario.learner, scenario.explore, rng)
 
 
 def starts(cfg: ReachConfig, seed: int) -> list[Pose]:

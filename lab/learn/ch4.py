@@ -2,9 +2,9 @@
 
 The bottom layer's space is the goal's image centroid in the perspective and the omnidirectional camera,
 each on a 9 x 9 grid (162 representative states); its actions are the wheel torques on a 3 x 3 grid. The
-robot moves at random (a :class:`~lab.experiments.random_walk.RandomWalk`) while every module of every
-layer learns from the stream, the layers distribute their modules' goal states and new layers are stacked.
-Given a target situation (:class:`~lab.agent.SetTarget`) it follows the task strategy of 4.2.6 instead.
+robot moves at random (:class:`GridWalk`) while every module of every layer learns from the stream, the
+layers distribute their modules' goal states and new layers are stacked. Given a target situation
+(:class:`~lab.agent.SetTarget`) it follows the task strategy of 4.2.6 instead.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import numpy as np
 from lab.agent import ClearTarget, SetExploration, SetTarget
 from lab.config import param
 from lab.errors import UserError
-from lab.experiments.random_walk import RandomWalk, WalkConfig
 from lab.learn import snapshots as snap
 from lab.learn.cq import Contribution, multilinear
 from lab.learn.hierarchy import Hierarchy, HierarchyParams, TaskStrategy
@@ -30,6 +29,54 @@ from lab.sim import Step
 from lab.world.actions import torque_grid
 
 LAYER_NAMES = ("bottom", "middle", "upper", "top")
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """[explore]: the random exploration of 4.3.2 ("the robot moved at random")."""
+
+    hold_min: int = param(5, "Fewest control steps a random representative action is held.", lo=1, hi=10000)
+    hold_max: int = param(40, "Most control steps a random representative action is held.", lo=1, hi=10000)
+    forward: float = param(0.2, "Probability of choosing the straight-forward action; otherwise one of the "
+                           "representative actions uniformly.", lo=0.0, hi=1.0)
+
+    def check(self) -> str:
+        return "hold_min must not exceed hold_max" if self.hold_min > self.hold_max else ""
+
+
+class GridWalk:
+    """Random representative actions (torque pairs of the grid) held for random durations (seeded).
+
+    Why not continuous random torques: an executed action is then a mixture of representative actions,
+    learning constrains only those mixtures, and the max of eq. 4.3 picks whichever pure action the mixtures
+    left too high -- the values grow without bound (we measured it). With representative actions each Q_ij
+    is estimated directly.
+    """
+
+    def __init__(self, cfg: ExploreConfig, torques: np.ndarray, rng: np.random.Generator):
+        self.cfg, self.torques, self.rng = cfg, torques, rng
+        self.forward_index = int(np.argmin(np.abs(torques - 1.0).sum(axis=1)))
+        self.left = 0
+        self.index = 0
+
+    def act(self) -> np.ndarray:
+        if self.left <= 0:
+            if self.rng.random() < self.cfg.forward:
+                self.index = self.forward_index
+            else:
+                self.index = int(self.rng.integers(len(self.torques)))
+            self.left = int(self.rng.integers(self.cfg.hold_min, self.cfg.hold_max + 1))
+        self.left -= 1
+        return self.torques[self.index]
+
+    def begin_trial(self) -> None:
+        self.left = 0
+
+    def save(self) -> dict:
+        return {"left": self.left, "index": self.index}
+
+    def restore(self, state: dict) -> None:
+        self.left, self.index = int(state["left"]), int(state["index"])
 
 
 @dataclass(frozen=True)
@@ -60,6 +107,8 @@ class Ch4Config:
     delete_above_higher: float = param(0.8, "4.2.4 step 6 at higher layers.", lo=0.0, hi=1.0)
     move_margin: float = param(0.05, "4.2.4 step 7: move only to a neighbour this much less activated.",
                                lo=0.0, hi=1.0)
+    normalise: str = param("goal", "Goal state activation g = V / V(goal state) ('goal') or V / the module's "
+                           "highest V ('max').", choices=("goal", "max"))
     replay: int = param(2000, "Recent transitions a module just added is trained on (0: none).", lo=0,
                         hi=100000)
     replay_sweeps: int = param(60, "Batch sweeps of eq. 4.4 over those transitions.", lo=0, hi=10000)
@@ -89,7 +138,7 @@ class Ch4Config:
         return ""
 
     def hierarchy_params(self) -> HierarchyParams:
-        common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
+        common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay, normalise=self.normalise,
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
         bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
@@ -114,14 +163,14 @@ class Ch4Agent:
 
     name = "ch4"
 
-    def __init__(self, cfg: Ch4Config, walk: WalkConfig, rng: np.random.Generator):
+    def __init__(self, cfg: Ch4Config, explore: ExploreConfig, rng: np.random.Generator):
         self.cfg = cfg
         self.rng = rng
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
         self.strategy = TaskStrategy(cfg.handle_threshold)
-        self.walk = RandomWalk(walk, rng)
+        self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
         self.obs: dict[str, Centroid] = {}
@@ -141,7 +190,7 @@ class Ch4Agent:
 
     def begin_trial(self, step: Step) -> None:
         self.h.begin()
-        self.walk.begin_trial(step)
+        self.walk.begin_trial()
         self.obs = self.observe(step.percept)
         self.last_action = None
         self.h.observe(self.space.contribution(self.obs), None, learn=False)

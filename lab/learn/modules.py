@@ -7,12 +7,14 @@ its state value says how close the situation is to its goal (Fig. 4.2). Every mo
 transition of the shared stream of experience, off-policy, in one vectorised step (eq. 4.4).
 
 Our reading where the thesis is silent: reaching its goal ends a module's task -- in eq. 4.4 the part of
-s' that is its goal state (its contribution there) is terminal -- so values lie in [0, 1] and do not
+s' that is its goal state (its contribution there) is terminal -- so values lie in about [0, 1] and do not
 depend on whether the robot can stay at the goal. The goal state activation is the state value normalised
-by the module's highest value at a representative state, g(s) = max Q(s) / max_i max_j Q_ij, clipped to
-[0, 1]: once learned that highest value is at its goal, so g = 1 there (4.2.1). (Normalising by the value
-at the goal state itself breaks down for goal states the robot only passes through or rarely visits: the
-value there is small and g saturates at 1 almost everywhere.)
+so that g = 1 at the goal (4.2.1), clipped to [0, 1]; ``LayerParams.normalise`` says by what:
+
+* ``"goal"``: by the value at the goal state, g(s) = max Q(s) / max_j Q(goal, j) -- exactly 1 there;
+* ``"max"``: by the module's highest value at any representative state, which once learned is at (or next
+  to) its goal, so g is 1 there up to the interpolation error; it never saturates for a module whose goal
+  state is rarely visited (its value there stays small while the states leading to it learn more).
 
 Representative states and actions are named by *keys*: at the bottom the key is the state index; at a
 higher layer the keys are the ids of the lower layer's modules (its representative states and actions,
@@ -98,6 +100,7 @@ class LayerParams:
     add_below: float = 0.3  # step 5: "low" maximum of the others' goal state activations -> add a module
     delete_above: float = 0.8  # step 6: "high" minimum of the others' activations -> delete the module
     move_margin: float = 0.05  # step 7: move only if the others' activation there is this much lower
+    normalise: str = "goal"  # g = V / V(goal) ("goal") or V / max V ("max"), see the module docstring
     replay: int = 2000  # recent transitions a module just added (or moved) is trained on (0: none)
     replay_sweeps: int = 60  # batch sweeps over them (value travels one transition per sweep)
     replay_alpha: float = 0.5  # step of a batch sweep
@@ -189,13 +192,18 @@ class Layer:
         self.vmax = self.V.max(axis=1)
         self.n_updates += 1
 
+    def refresh(self) -> None:
+        """Recompute the cached state values from Q (after Q was changed from outside)."""
+        self.V = self.Q.max(axis=2) if self.n_actions else np.zeros(self.Q.shape[:2])
+        self.vmax = self.V.max(axis=1) if self.n_states else np.zeros(self.n_modules)
+
     def goal_values(self) -> np.ndarray:
         """V at each module's own goal state -> (M,)."""
         return self.V[np.arange(self.n_modules), self.goals]
 
     def _norm(self) -> np.ndarray:
-        """1 / the highest representative-state value of each module (0 for a module that knows nothing)."""
-        vm = self.vmax
+        """1 / the normalising value of each module (0 for a module that knows nothing)."""
+        vm = self.goal_values() if self.p.normalise == "goal" else self.vmax
         return np.where(vm > EPS, 1.0 / np.maximum(vm, EPS), 0.0)
 
     def activations(self, s: Contribution | None) -> np.ndarray:

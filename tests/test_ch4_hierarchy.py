@@ -1,0 +1,155 @@
+"""Layers stacked on layers (4.2.3, 4.2.5) and the task strategy (4.2.6), with hand-made (stub) modules."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lab.learn.cq import Contribution
+from lab.learn.hierarchy import Clock, Hierarchy, HierarchyParams, TaskStrategy
+from lab.learn.modules import LayerParams
+
+P = HierarchyParams(bottom=LayerParams(replay=0), higher=LayerParams(replay=0), pattern_floor=0.0,
+                    handle_threshold=0.3)
+
+
+def stub_hierarchy() -> Hierarchy:
+    """Bottom: a chain of 6 states, modules with goals 0, 2, 5 and values 0.5^distance.
+    Layer 1: states and actions = the 3 bottom modules; one module with its goal at bottom module 0 (id 0)."""
+    h = Hierarchy(6, 2, P)
+    bottom = h.layers[0]
+    for g in (0, 2, 5):
+        bottom.add(g)
+    d = np.abs(np.arange(6)[None, :] - bottom.goals[:, None])
+    bottom.Q[:] = (0.5 ** d)[:, :, None]
+    bottom.Q[:, :, 0] *= 0.9  # action 1 is the better one everywhere
+    bottom.refresh()
+    h.add_layer()
+    up = h.layers[1]
+    assert up.state_keys.tolist() == [0, 1, 2]
+    if up.n_modules == 0:
+        up.add(0)
+    while up.n_modules > 1:
+        up.delete(up.n_modules - 1)
+    up.goal_keys[:] = 0
+    up.goals[:] = 0
+    # from states near bottom module 2 (id 2) the way to bottom module 0 is via bottom module 1
+    up.Q[:] = 0.0
+    up.Q[0, 0, 0] = 1.0
+    up.Q[0, 1, 0] = 0.8
+    up.Q[0, 2, 1] = 0.64
+    up.refresh()
+    return h
+
+
+def situate(h: Hierarchy, state: int) -> None:
+    h.prev = Contribution.one(state)
+    h.refresh()
+
+
+def test_strategy_activates_the_bottom_module_when_it_can_handle_the_situation():
+    h = stub_hierarchy()
+    s = TaskStrategy(P.handle_threshold)
+    s.target = Contribution.one(0)  # the goal of bottom module 0
+    situate(h, 1)  # g of module 0 at state 1: 0.5 -> can handle
+    d = s.decide(h)
+    assert [(e.layer, e.module, e.activated) for e in d.chain] == [(0, 0, True)]
+    assert d.active == (0, None)
+    np.testing.assert_allclose(d.action, [0.0, 1.0])  # its policy: action 1
+
+
+def test_strategy_escalates_when_the_nearest_module_cannot_and_descends_through_behavior_activations():
+    h = stub_hierarchy()
+    s = TaskStrategy(P.handle_threshold)
+    s.target = Contribution.one(0)
+    situate(h, 4)  # g of bottom module 0 at state 4: 0.0625 < 0.5
+    d = s.decide(h)
+    assert d.chain[0].layer == 0 and d.chain[0].module == 0 and not d.chain[0].activated
+    assert d.chain[0].q < P.handle_threshold
+    assert d.chain[1].layer == 1 and d.chain[1].activated and d.chain[1].q >= P.handle_threshold
+    # the layer-1 module sends its behavior activation to the lower module on the way: bottom module 1
+    assert d.active == (1, 0)
+    assert np.argmax(d.behavior[0]) == 1
+    # the command lasts while the higher action lasts (the segment of layer 1's clock)
+    assert h.clocks[1].seg is None or h.clocks[1].seg.command == 1
+    # the robot moves to state 1: bottom module 0 can handle it now -> control returns down
+    situate(h, 1)
+    d = s.decide(h)
+    assert [(e.layer, e.activated) for e in d.chain] == [(0, True)] and d.active == (0, None)
+
+
+def test_the_top_layer_is_used_even_if_nothing_can_handle_the_situation():
+    h = stub_hierarchy()
+    h.layers[1].Q[:] *= 0.01
+    h.layers[1].Q[0, 0, 0] = 1.0
+    h.layers[1].refresh()
+    s = TaskStrategy(P.handle_threshold)
+    s.target = Contribution.one(0)
+    situate(h, 5)
+    d = s.decide(h)
+    assert [e.activated for e in d.chain] == [False, True] and d.chain[1].q < P.handle_threshold
+    assert d.active[1] == 0
+
+
+def test_clock_infers_the_executed_higher_action_from_the_transition():
+    clock = Clock(100)
+    ids = np.array([10, 11, 12])
+    params = HierarchyParams(hysteresis=0.05, hold_cap=1000)
+    g1 = np.array([0.9, 0.3, 0.0])
+    assert clock.tick(Contribution.from_dense(g1), g1, ids, params) is None  # a segment starts
+    g2 = np.array([0.6, 0.62, 0.0])  # not beyond the hysteresis
+    assert clock.tick(Contribution.from_dense(g2), g2, ids, params) is None
+    g3 = np.array([0.2, 0.9, 0.1])
+    tr = clock.tick(Contribution.from_dense(g3), g3, ids, params)
+    assert tr is not None
+    sk, sw, action, nk, nw = tr
+    assert sk.tolist() == [10, 11] and action == 11  # "a motion to a close region as a behavior"
+    assert nk.tolist() == [10, 11, 12] and np.isclose(nw.sum(), 1.0)
+    assert clock.seg.dominant == 11
+    # under control the executed action is the commanded one
+    clock.seg.command, clock.seg.commander = 12, 0
+    g4 = np.array([0.95, 0.1, 0.0])
+    assert clock.tick(Contribution.from_dense(g4), g4, ids, params)[2] == 12
+
+
+def test_layers_stack_while_the_top_has_more_than_one_module_and_stop_at_one():
+    h = Hierarchy(4, 2, P)
+    for g in (0, 3):
+        h.layers[0].add(g)
+    assert len(h.restack()) >= 1 and len(h.layers) == 2  # two bottom modules -> a layer on them
+    top = h.layers[1]
+    for key in (0, 1):
+        top.add(int(np.flatnonzero(top.state_keys == key)[0]))
+    h.restack()
+    assert len(h.layers) == 3  # the top had two modules
+    h.layers[2].add(0)
+    assert h.restack() == [] and len(h.layers) == 3  # one module on top: stop
+    h.layers[1].delete(1)
+    h.restack()
+    assert len(h.layers) == 2 and h.layers[1].n_modules == 1  # a layer on one module is removed
+
+
+def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
+    h = Hierarchy(4, 2, HierarchyParams(bottom=LayerParams(replay=0, gamma=0.5),
+                                        higher=LayerParams(replay=100, neighbor=0.3), pattern_floor=0.0))
+    for g in (0, 3):
+        h.layers[0].add(g)
+    b = h.layers[0]
+    d = np.abs(np.arange(4)[None, :] - b.goals[:, None])
+    b.Q[:] = (0.5 ** d)[:, :, None]
+    b.refresh()
+    for x in [0, 1, 2, 3, 2, 1, 0] * 5:  # move to and fro: the dominant bottom module changes
+        h.observe(Contribution.one(x), Contribution.one(0), learn=True, distribute=False)
+    assert len(h.clocks[1].record) > 0
+    h.add_layer()
+    assert len(h.layers) == 2 and h.layers[1].n_modules >= 1 and h.layers[1].n_updates > 0
+
+
+def test_bottom_module_changes_reach_the_layer_above():
+    h = stub_hierarchy()
+    up = h.layers[1]
+    ev = h.layers[0].add(3)
+    h._changed(ev)
+    assert up.state_keys.tolist() == [0, 1, 2, 3] and up.Q.shape[1:] == (4, 4)
+    ev = h.layers[0].delete(0)  # the goal of the only layer-1 module
+    out = h._changed(ev)
+    assert [getattr(e, "kind", e) for e in out] == ["deleted", "deleted"] and up.n_modules == 0

@@ -1,0 +1,156 @@
+"""A layer of learning modules (4.2.1) and the self-distribution of goal states (4.2.4, Fig. 4.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lab.learn.cq import Contribution, multilinear
+from lab.learn.modules import Layer, LayerParams
+
+N = 9  # a one-dimensional chain of representative states, as in Fig. 4.3
+
+
+def chain_layer(goals: list[int], profile: float, **params) -> Layer:
+    """Modules on a chain whose values fall off by `profile` per state from their goals."""
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, **params))
+    for g in goals:
+        layer.add(g)
+    d = np.abs(np.arange(N)[None, :] - np.array(goals)[:, None])
+    layer.Q[:] = (profile ** d)[:, :, None]
+    layer.Q[:, :, 1] *= 0.5
+    layer.refresh()
+    return layer
+
+
+def at(x: float) -> Contribution:
+    return multilinear((x / (N - 1),), (N,))
+
+
+def test_all_modules_learn_from_one_transition_each_with_its_own_goal():
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, alpha=0.5, gamma=0.9))
+    for g in (2, 5):
+        layer.add(g)
+    layer.learn(at(1.5), Contribution.one(1), at(2.0))
+    assert layer.Q[0, 1, 1] > 0 and layer.Q[0, 2, 1] > 0  # goal 2 reached: rewarded
+    assert np.all(layer.Q[1] == 0)  # goal 5: no reward, nothing to learn yet
+    assert layer.n_updates == 1
+
+
+def test_goal_state_activation_is_one_at_the_goal_after_learning():
+    """Random walk on the chain; every module learns from every transition, then g(goal) = 1."""
+    rng = np.random.default_rng(0)
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, alpha=0.3, gamma=0.8))
+    for g in (1, 4, 7):
+        layer.add(g)
+    x = 4.0
+    for _ in range(20000):
+        a = int(rng.integers(2))
+        x2 = float(np.clip(x + (0.5 if a else -0.5) + rng.normal(0, 0.05), 0, N - 1))
+        layer.learn(at(x), Contribution.one(a), at(x2))
+        x = x2
+    for m, g in enumerate(layer.goals):
+        gs = layer.activations(Contribution.one(int(g)))
+        assert gs[m] == pytest.approx(1.0)
+        others = [layer.activations(Contribution.one(i))[m] for i in range(N) if abs(i - g) >= 2]
+        assert max(others) < 0.9  # it falls off away from the goal (Fig. 4.2)
+    # the policy leads to the goal: at state 2, module of goal 4 goes right (action 1), module of goal 1 left
+    assert np.argmax(layer.policy(1, Contribution.one(2))) == 1
+    assert np.argmax(layer.policy(0, Contribution.one(2))) == 0
+
+
+def test_add_where_no_goal_is_near_and_the_others_are_low():
+    layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3)  # Fig. 4.3 (a): crowded on the left
+    ev = layer.distribute(Contribution.one(8))
+    assert ev.kind == "added" and ev.goal == 8 and layer.n_modules == 4
+    # near an existing module's region (the others' activation is not low): nothing is added
+    layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3)
+    assert layer.distribute(at(5.0)) is None  # g of the module at 4 is 0.4 at 5
+
+
+def test_no_neighbour_no_change():
+    layer = chain_layer([0, 4], profile=0.4)
+    assert layer.distribute(at(2.5)) is None  # contributions 0.5 / 0.5 do not exceed T = 0.6
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, neighbor=0.6))
+    assert layer.distribute(at(2.5)) is None
+
+
+def test_delete_where_the_others_are_high():
+    layer = chain_layer([0, 1, 2], profile=0.9, delete_above=0.8)  # Fig. 4.3 (c): too dense
+    ids = layer.ids.tolist()
+    ev = layer.distribute(Contribution.one(1))
+    assert ev.kind == "deleted" and ev.module == ids[1] and layer.goals.tolist() == [0, 2]
+
+
+def test_move_to_the_neighbour_where_the_others_are_lowest():
+    layer = chain_layer([3, 5], profile=0.5, move_margin=0.05, delete_above=0.8)
+    ev = layer.distribute(at(5.5))  # neighbours 5 and 6; the module at 3 has 0.25 at 5 and 0.125 at 6
+    assert ev.kind == "moved" and ev.old_goal == 5 and ev.goal == 6
+    assert layer.goals.tolist() == [3, 6] and ev.module == layer.ids[1]
+    assert layer.distribute(at(5.5)) is None  # already where the others are lowest
+
+
+def test_distribution_on_a_chain_spreads_the_goals_uniformly():
+    """Fig. 4.3 (a) -> (d): sweep the situation along the chain; goals end up spread over it."""
+    layer = chain_layer([0, 1, 2], profile=0.6, add_below=0.3, delete_above=0.8, move_margin=0.01)
+    d = np.abs(np.arange(N)[None, :] - np.arange(N)[:, None])
+    for _ in range(4):
+        for x in list(np.linspace(0, N - 1, 33)) + list(np.linspace(N - 1, 0, 33)):
+            layer.distribute(at(float(x)))
+            g = layer.goals
+            layer.Q[:] = (0.6 ** d[g])[:, :, None]  # the values each module would learn for its goal
+            layer.refresh()
+    goals = np.sort(layer.goals)
+    assert 3 <= len(goals) <= 5
+    gaps = np.diff(np.concatenate([[-goals[0]], goals, [2 * (N - 1) - goals[-1]]]))
+    assert gaps.max() <= 4  # no part of the chain is far from every goal
+
+
+def test_row_operations_keep_the_other_modules():
+    layer = chain_layer([0, 4, 8], profile=0.5)
+    q4 = layer.Q[1].copy()
+    layer.delete(0)
+    np.testing.assert_array_equal(layer.Q[0], q4)
+    ev = layer.add(6)
+    assert ev.module == 3 and layer.ids.tolist() == [1, 2, 3]
+    np.testing.assert_array_equal(layer.Q[0], q4)
+
+
+def test_a_higher_layer_follows_its_lower_modules_by_key():
+    up = Layer(1, np.array([0, 1, 3]), np.array([0, 1, 3]), LayerParams(replay=0))
+    up.add(2)  # goal: lower module 3
+    up.add(0)  # goal: lower module 0
+    up.Q[:] = 1.0
+    up.insert_key(7)
+    assert up.Q.shape == (2, 4, 4) and up.state_keys.tolist() == [0, 1, 3, 7]
+    assert up.Q[:, 3, :].sum() == 0 and up.Q[:, :3, :3].min() == 1.0
+    events = up.remove_key(3)  # the lower module that was the first module's goal
+    assert [e.kind for e in events] == ["deleted"] and up.n_modules == 1
+    assert up.state_keys.tolist() == [0, 1, 7] and up.goal_keys.tolist() == [0] and up.goals.tolist() == [0]
+    c = up.to_index(np.array([1, 3, 7]), np.array([0.2, 0.5, 0.3]))
+    assert c.idx.tolist() == [1, 2] and c.w.tolist() == pytest.approx([0.4, 0.6])
+
+
+def test_an_added_module_is_trained_on_the_replay():
+    rng = np.random.default_rng(1)
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=3000, replay_sweeps=40, gamma=0.8))
+    x = 4.0
+    for _ in range(3000):  # no module yet: the transitions are only remembered
+        a = int(rng.integers(2))
+        x2 = float(np.clip(x + (0.5 if a else -0.5), 0, N - 1))
+        layer.learn(at(x), Contribution.one(a), at(x2))
+        x = x2
+    layer.add(6)
+    g = layer.state_activations(np.arange(N))[0]
+    assert g[6] == pytest.approx(1.0, abs=0.05)
+    assert g[5] > g[3] > g[1] > 0  # it already knows how close each state is to its goal
+    assert np.argmax(layer.policy(0, Contribution.one(3))) == 1
+
+
+def test_layer_state_round_trip():
+    layer = chain_layer([1, 5], profile=0.5)
+    layer.learn(at(1.2), Contribution.one(0), at(1.0))
+    back = Layer.from_state(layer.state(), layer.p)
+    np.testing.assert_array_equal(back.Q, layer.Q)
+    assert back.ids.tolist() == layer.ids.tolist() and back.goals.tolist() == layer.goals.tolist()
+    np.testing.assert_allclose(back.activations(at(3.3)), layer.activations(at(3.3)))
