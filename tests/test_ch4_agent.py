@@ -15,7 +15,8 @@ from lab.experiments import ch4
 from lab.learn.snapshots import HierarchySnapshot
 from lab.sense.features import Centroid
 
-FAST = ["learner.layer_every=500", "learner.replay=500", "learner.replay_sweeps=20"]
+FAST = ["learner.layer_every=500", "learner.replay=500", "learner.replay_sweeps=20", "learner.min_visits=5",
+        "learner.min_visits_higher=2"]
 
 
 class ToyWorld:
@@ -94,7 +95,7 @@ def test_same_seed_same_run_and_save_restore_continues_identically():
 def test_commands_and_bad_values():
     agent = make()
     world = ToyWorld(2)
-    drive(agent, world, 800)
+    drive(agent, world, 2000)
     q_before = [layer.Q.copy() for layer in agent.h.layers]
     with pytest.raises(UserError, match=r"exploration rate = 1\.5: must be a number in \[0, 1\]"):
         agent.handle(SetExploration(1.5))

@@ -130,7 +130,8 @@ def test_layers_stack_while_the_top_has_more_than_one_module_and_stop_at_one():
 
 def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
     h = Hierarchy(4, 2, HierarchyParams(bottom=LayerParams(replay=0, gamma=0.5),
-                                        higher=LayerParams(replay=100, neighbor=0.3), pattern_floor=0.0))
+                                        higher=LayerParams(replay=100, neighbor=0.3, min_visits=0),
+                                        pattern_floor=0.0))
     for g in (0, 3):
         h.layers[0].add(g)
     b = h.layers[0]

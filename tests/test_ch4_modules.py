@@ -13,7 +13,7 @@ N = 9  # a one-dimensional chain of representative states, as in Fig. 4.3
 
 def chain_layer(goals: list[int], profile: float, **params) -> Layer:
     """Modules on a chain whose values fall off by `profile` per state from their goals."""
-    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, **params))
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, **{"min_visits": 0, **params}))
     for g in goals:
         layer.add(g)
     d = np.abs(np.arange(N)[None, :] - np.array(goals)[:, None])
@@ -66,6 +66,14 @@ def test_add_where_no_goal_is_near_and_the_others_are_low():
     # near an existing module's region (the others' activation is not low): nothing is added
     layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3)
     assert layer.distribute(at(5.0)) is None  # g of the module at 4 is 0.4 at 5
+
+
+def test_goals_only_go_to_experienced_states():
+    layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3, min_visits=3)
+    assert layer.distribute(Contribution.one(8)) is None  # state 8 was never the nearest state
+    for _ in range(3):
+        layer.learn(Contribution.one(7), Contribution.one(1), Contribution.one(8))
+    assert layer.distribute(Contribution.one(8)).kind == "added"
 
 
 def test_no_neighbour_no_change():

@@ -94,7 +94,8 @@ class Ch4Config:
                            "'share' equally (see lab/learn/spaces.py).", choices=("first", "share"))
     torque_grid: int = param(3, "Representative torques per wheel (4.3.1: 3, i.e. 3 x 3 actions).", lo=2, hi=9)
     alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
-    gamma: float = param(0.9, "Discount per 30 ms step at the bottom layer.", lo=0.0, hi=1.0)
+    gamma: float = param(0.9, "Discount per bottom transition (an action lasts until the state changes).",
+                         lo=0.0, hi=1.0)
     gamma_higher: float = param(0.8, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
     neighbor: float = param(0.2, "T of 4.2.4 step 1 at the bottom: neighbours have a larger contribution.",
                             lo=0.0, hi=1.0)
@@ -107,8 +108,9 @@ class Ch4Config:
     delete_above_higher: float = param(0.8, "4.2.4 step 6 at higher layers.", lo=0.0, hi=1.0)
     move_margin: float = param(0.05, "4.2.4 step 7: move only to a neighbour this much less activated.",
                                lo=0.0, hi=1.0)
-    normalise: str = param("goal", "Goal state activation g = V / V(goal state) ('goal') or V / the module's "
-                           "highest V ('max').", choices=("goal", "max"))
+    min_visits: int = param(20, "A goal state (new or moved) must have been the nearest representative state "
+                            "of this many situations.", lo=0, hi=1000000)
+    min_visits_higher: int = param(5, "The same at higher layers.", lo=0, hi=1000000)
     replay: int = param(2000, "Recent transitions a module just added is trained on (0: none).", lo=0,
                         hi=100000)
     replay_sweeps: int = param(60, "Batch sweeps of eq. 4.4 over those transitions.", lo=0, hi=10000)
@@ -119,6 +121,8 @@ class Ch4Config:
     hysteresis: float = param(0.02, "A higher layer's state changes when another lower module's activation "
                               "exceeds the dominant one's by this.", lo=0.0, hi=1.0)
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
+    bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
+                            "representative state or the action changes).", lo=1, hi=100000)
     reached_activation: float = param(0.9, "A commanded lower module has reached its goal above this g.",
                                       lo=0.0, hi=1.0)
     max_layers: int = param(6, "Most layers.", lo=1, hi=20)
@@ -138,15 +142,16 @@ class Ch4Config:
         return ""
 
     def hierarchy_params(self) -> HierarchyParams:
-        common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay, normalise=self.normalise,
+        common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
         bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
-                             delete_above=self.delete_above, **common)
+                             delete_above=self.delete_above, min_visits=self.min_visits, **common)
         higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,
-                             add_below=self.add_below_higher, delete_above=self.delete_above_higher, **common)
+                             add_below=self.add_below_higher, delete_above=self.delete_above_higher,
+                             min_visits=self.min_visits_higher, **common)
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
-                               hysteresis=self.hysteresis, hold_cap=self.hold_cap,
+                               hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
                                layer_every=self.layer_every, record=self.record,
                                handle_threshold=self.handle_threshold)

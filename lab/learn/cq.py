@@ -64,6 +64,15 @@ def multilinear(point: Sequence[float], shape: Sequence[int]) -> Contribution:
     """Contribution vector of a point of [0, 1]^d on a grid of ``shape`` points (row-major index, the last
     axis fastest): multilinear interpolation in the enclosing cell (2^d corners). A grid point gets weight 1.
     """
+    if len(shape) == 2:  # the image grids: a fast path with the same result
+        (ya, yb, ty), (xa, xb, tx) = linear_weights(point[0], shape[0]), linear_weights(point[1], shape[1])
+        n = shape[1]
+        idx = np.array([ya * n + xa, ya * n + xb, yb * n + xa, yb * n + xb], dtype=np.int64)
+        w = np.array([(1 - ty) * (1 - tx), (1 - ty) * tx, ty * (1 - tx), ty * tx])
+        keep = w > 1e-12
+        if not keep.all():
+            idx, w = idx[keep], w[keep]
+        return Contribution(idx, w / w.sum())
     idx, w = [0], [1.0]
     for x, n in zip(point, shape, strict=True):
         i0, i1, t = linear_weights(x, n)

@@ -4,6 +4,12 @@ Layer 0 sees the bottom situation (a contribution vector over the image grids) a
 Layer k+1's state is the normalised pattern of the goal state activations of layer k's modules; its
 representative actions are behavior activations of layer k's modules (4.2.3).
 
+*Time at the bottom.* An action lasts until the state changes (as in ch. 3 and Asada's vision-based
+learning): a bottom transition runs from the situation where an action started to the first situation
+whose nearest representative state differs, or until the executed action changes, or a cap of steps. At
+30 ms per step most steps stay within one grid cell; learning from every step makes "stop" and slow actions
+self-loops whose Q tracks gamma V, and the differences between actions drown in the noise.
+
 *Time in a higher layer.* A higher layer's action lasts until its state changes -- the lower module with
 the highest goal state activation (the *dominant* one: the region the robot is in, Fig. 5.2) changes --
 or the activated lower module reaches its goal, or a cap of lower steps. That interval is one transition
@@ -44,6 +50,7 @@ class HierarchyParams:
     pattern_floor: float = 0.05  # lower activations below this are left out of a higher state
     hysteresis: float = 0.02  # the dominant lower module changes only if another's g is this much higher
     hold_cap: int = 300  # most bottom steps one higher action lasts
+    bottom_cap: int = 40  # most steps one bottom transition lasts
     reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
     max_layers: int = 6
     layer_every: int = 5000  # bottom steps between checks whether to add (or remove) a layer
@@ -70,6 +77,12 @@ class Segment:
 Transition = tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]  # s keys, s w, action key, s' keys, s' w
 
 
+def _position(sorted_ids: np.ndarray, key: int) -> int | None:
+    """Index of key in an increasing id array, None if absent."""
+    i = int(np.searchsorted(sorted_ids, key))
+    return i if i < len(sorted_ids) and sorted_ids[i] == key else None
+
+
 class Clock:
     """The time of higher layer k: turns the lower layer's activations into transitions of layer k."""
 
@@ -85,17 +98,19 @@ class Clock:
             return None
         dom = int(np.argmax(g))
         seg = self.seg
-        cur = np.flatnonzero(lower_ids == seg.dominant) if seg is not None else np.zeros(0, int)
-        if seg is None or cur.size == 0:
+        if seg is None:
             self.seg = Segment(lower_ids[p.idx], p.w, int(lower_ids[dom]))
             return None
-        cur = int(cur[0])
+        cur = _position(lower_ids, seg.dominant)
+        if cur is None:
+            self.seg = Segment(lower_ids[p.idx], p.w, int(lower_ids[dom]))
+            return None
         seg.length += 1
         changed = dom != cur and g[dom] > g[cur] + params.hysteresis
         reached = False
         if seg.command is not None:
-            ci = np.flatnonzero(lower_ids == seg.command)
-            reached = ci.size > 0 and g[ci[0]] >= params.reached_activation
+            ci = _position(lower_ids, seg.command)
+            reached = ci is not None and g[ci] >= params.reached_activation
         if not (changed or reached or seg.length >= params.hold_cap):
             return None
         new_dom = dom if changed else cur
@@ -110,6 +125,27 @@ class Clock:
             self.seg = None
 
 
+@dataclass
+class BottomSegment:
+    """The running bottom transition: where the action started, the action, how many steps so far."""
+
+    start: Contribution
+    action: Contribution
+    length: int = 0
+
+    def state(self) -> dict[str, Any]:
+        return {"start": (self.start.idx.copy(), self.start.w.copy()),
+                "action": (self.action.idx.copy(), self.action.w.copy()), "length": self.length}
+
+
+def _nearest(c: Contribution) -> int:
+    return int(c.idx[np.argmax(c.w)])
+
+
+def _same(a: Contribution, b: Contribution) -> bool:
+    return a.idx.size == b.idx.size and bool(np.all(a.idx == b.idx)) and bool(np.allclose(a.w, b.w))
+
+
 class Hierarchy:
     """Layers of learning modules over one bottom state space, learning from one stream of experience."""
 
@@ -120,12 +156,14 @@ class Hierarchy:
         self.state: list[Contribution | None] = [None]  # each layer's current state
         self.g: list[np.ndarray] = [np.zeros(0)]  # each layer's goal state activations now
         self.prev: Contribution | None = None
+        self.seg: BottomSegment | None = None
         self.steps = 0  # learning steps so far
 
     # -- one step --------------------------------------------------------------------------------------
     def begin(self) -> None:
         """A new trial: no transition joins the last situation of the previous trial to the next."""
         self.prev = None
+        self.seg = None
         for c in self.clocks[1:]:
             c.seg = None
 
@@ -135,12 +173,13 @@ class Hierarchy:
         self-distribute, and update every layer's state and goal state activations."""
         events: list[ModuleEvent | str] = []
         bottom = self.layers[0]
-        if learn and self.prev is not None and s0 is not None and a0 is not None:
-            bottom.learn(self.prev, a0, s0)
-        if learn and distribute and s0 is not None:
-            ev = bottom.distribute(s0)
-            if ev is not None:
-                events += self._changed(ev)
+        if learn and self._bottom_tick(s0, a0):
+            bottom.learn(self.seg.start, self.seg.action, s0)
+            self.seg = None
+            if distribute:
+                ev = bottom.distribute(s0)
+                if ev is not None:
+                    events += self._changed(ev)
         self.prev = s0
         self.state[0] = s0
         self.g[0] = bottom.activations(s0)
@@ -161,6 +200,18 @@ class Hierarchy:
             if self.steps % self.p.layer_every == 0:
                 events += self.restack()
         return events
+
+    def _bottom_tick(self, s0: Contribution | None, a0: Contribution | None) -> bool:
+        """Advance the bottom transition by the step prev -(a0)-> s0; True when it ends at s0."""
+        if s0 is None or a0 is None or self.prev is None:
+            self.seg = None
+            return False
+        if self.seg is not None and not _same(self.seg.action, a0):
+            self.seg = None  # the action changed before the state did: start again from here
+        if self.seg is None:
+            self.seg = BottomSegment(self.prev, a0)
+        self.seg.length += 1
+        return _nearest(s0) != _nearest(self.seg.start) or self.seg.length >= self.p.bottom_cap
 
     def _learn_higher(self, k: int, tr: Transition, distribute: bool) -> list[ModuleEvent | str]:
         layer = self.layers[k]
@@ -237,7 +288,7 @@ class Hierarchy:
         return {"layers": [layer.state() for layer in self.layers],
                 "clocks": [{"seg": c.seg.state() if c.seg else None,
                             "record": [tuple(np.array(x) for x in t) for t in c.record]} for c in self.clocks[1:]],
-                "prev": contrib(self.prev), "steps": self.steps}
+                "prev": contrib(self.prev), "seg": self.seg.state() if self.seg else None, "steps": self.steps}
 
     def restore(self, st: dict[str, Any]) -> None:
         self.layers = [Layer.from_state(ls, self.p.bottom if i == 0 else self.p.higher)
@@ -254,6 +305,10 @@ class Hierarchy:
             self.clocks.append(c)
         self.prev = None if st["prev"] is None else Contribution(np.array(st["prev"][0]), np.array(st["prev"][1]))
         self.steps = int(st["steps"])
+        sg = st["seg"]
+        self.seg = None if sg is None else BottomSegment(
+            Contribution(np.array(sg["start"][0]), np.array(sg["start"][1])),
+            Contribution(np.array(sg["action"][0]), np.array(sg["action"][1])), int(sg["length"]))
         self.state = [None] * len(self.layers)
         self.g = [np.zeros(layer.n_modules) for layer in self.layers]
         self.refresh()

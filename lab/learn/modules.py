@@ -1,20 +1,21 @@
 """A layer of learning modules (4.2.1) with self-distributed goal states (4.2.4).
 
 All modules of a layer share the layer's representative states and actions; their Q-tables are one array
-``Q[modules, states, actions]``. Each module has its own goal state (a representative state) and is
-rewarded by the contribution of its goal state in the next situation (reward at its goal, 0 elsewhere), so
-its state value says how close the situation is to its goal (Fig. 4.2). Every module learns from every
-transition of the shared stream of experience, off-policy, in one vectorised step (eq. 4.4).
+``Q[modules, states, actions]``. Each module has its own goal state (a representative state) and gets
+reward 1 at its goal, 0 elsewhere, so its state value says how close the situation is to its goal
+(Fig. 4.2). Every module learns from every transition of the shared stream of experience, off-policy, in
+one vectorised step (eq. 4.4).
 
-Our reading where the thesis is silent: reaching its goal ends a module's task -- in eq. 4.4 the part of
-s' that is its goal state (its contribution there) is terminal -- so values lie in about [0, 1] and do not
-depend on whether the robot can stay at the goal. The goal state activation is the state value normalised
-so that g = 1 at the goal (4.2.1), clipped to [0, 1]; ``LayerParams.normalise`` says by what:
-
-* ``"goal"``: by the value at the goal state, g(s) = max Q(s) / max_j Q(goal, j) -- exactly 1 there;
-* ``"max"``: by the module's highest value at any representative state, which once learned is at (or next
-  to) its goal, so g is 1 there up to the interpolation error; it never saturates for a module whose goal
-  state is rarely visited (its value there stays small while the states leading to it learn more).
+Our reading where the thesis is silent: a situation is *at* a module's goal when the goal is its nearest
+representative state (the largest contribution), and reaching its goal ends the module's task (the
+transition is terminal for it), so values lie in about [0, 1]. (A reward equal to the goal's contribution,
+paid every step, makes the states *around* a rarely visited goal collect partial rewards while the robot
+hovers there: their values approach r / (1 - gamma (1 - r)), far above the value at the goal itself.)
+The goal state activation is the state value normalised so that g = 1 at the goal (4.2.1): with the
+reward of arriving at the goal (1) as the only reward, V(s) is already on that scale, so g(s) = V(s)
+clipped to [0, 1], and g = 1 when the situation is at the goal. (Dividing by the value *at* the goal state
+does not work here: the goal is where a module's task ends, and the value there is the value of whatever
+follows -- small for a goal the robot only passes through -- so g saturates at 1 almost everywhere.)
 
 Representative states and actions are named by *keys*: at the bottom the key is the state index; at a
 higher layer the keys are the ids of the lower layer's modules (its representative states and actions,
@@ -100,11 +101,11 @@ class LayerParams:
     add_below: float = 0.3  # step 5: "low" maximum of the others' goal state activations -> add a module
     delete_above: float = 0.8  # step 6: "high" minimum of the others' activations -> delete the module
     move_margin: float = 0.05  # step 7: move only if the others' activation there is this much lower
-    normalise: str = "goal"  # g = V / V(goal) ("goal") or V / max V ("max"), see the module docstring
+    min_visits: int = 20  # a goal state must have been the nearest state of this many situations
     replay: int = 2000  # recent transitions a module just added (or moved) is trained on (0: none)
     replay_sweeps: int = 60  # batch sweeps over them (value travels one transition per sweep)
     replay_alpha: float = 0.5  # step of a batch sweep
-    replay_on_move: bool = True  # a moved module forgets and is retrained on the replay too
+    replay_on_move: bool = False  # a moved module forgets and is retrained on the replay too
     replay_width: int = 8  # representative states kept per remembered situation (largest contributions)
     max_modules: int = 200  # never more modules than this
 
@@ -131,12 +132,12 @@ class Layer:
         S, A = len(self.state_keys), len(self.action_keys)
         self.Q = np.zeros((0, S, A))
         self.V = np.zeros((0, S))  # cache of max_j Q_ij (eq. 4.3 at the representative states)
-        self.vmax = np.zeros(0)  # cache of each module's highest V
         self.goal_keys = np.zeros(0, dtype=np.int64)
         self.goals = np.zeros(0, dtype=np.int64)  # goal state indices (derived from goal_keys)
         self.ids = np.zeros(0, dtype=np.int64)
         self.next_id = 0
         self.buffer = Replay(params.replay, params.replay_width, 1 if index else 4)
+        self.visits = np.zeros(S, dtype=np.int64)  # how often each state was the nearest one of a situation
         self.n_updates = 0
 
     # -- sizes and keys ---------------------------------------------------------------------------------
@@ -174,47 +175,43 @@ class Layer:
 
     # -- learning ---------------------------------------------------------------------------------------
     def rewards(self, s_next: Contribution) -> np.ndarray:
-        """Each module's reward: the contribution of its goal state in the next situation -> (M,)."""
-        dense = np.zeros(self.n_states)
-        dense[s_next.idx] = s_next.w
-        return dense[self.goals]
+        """Each module's reward: 1 if its goal is the next situation's nearest representative state -> (M,)."""
+        return (self.goals == s_next.idx[np.argmax(s_next.w)]).astype(float)
 
     def learn(self, s: Contribution, a: Contribution, s_next: Contribution, remember: bool = True) -> None:
         """Every module learns from one transition (eq. 4.4), vectorised over modules."""
         if remember and self.p.replay > 0:
             self.buffer.add(self.state_keys[s.idx], s.w, self.action_keys[a.idx], a.w,
                             self.state_keys[s_next.idx], s_next.w)
+        self.visits[s_next.idx[np.argmax(s_next.w)]] += 1
         if self.n_modules == 0:
             return
         r = self.rewards(s_next)
         cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma, terminal=r)
         self.V[:, s.idx] = self.Q[:, s.idx, :].max(axis=2)
-        self.vmax = self.V.max(axis=1)
         self.n_updates += 1
 
     def refresh(self) -> None:
         """Recompute the cached state values from Q (after Q was changed from outside)."""
         self.V = self.Q.max(axis=2) if self.n_actions else np.zeros(self.Q.shape[:2])
-        self.vmax = self.V.max(axis=1) if self.n_states else np.zeros(self.n_modules)
 
     def goal_values(self) -> np.ndarray:
         """V at each module's own goal state -> (M,)."""
         return self.V[np.arange(self.n_modules), self.goals]
 
-    def _norm(self) -> np.ndarray:
-        """1 / the normalising value of each module (0 for a module that knows nothing)."""
-        vm = self.goal_values() if self.p.normalise == "goal" else self.vmax
-        return np.where(vm > EPS, 1.0 / np.maximum(vm, EPS), 0.0)
-
     def activations(self, s: Contribution | None) -> np.ndarray:
         """Goal state activation g of every module at a situation (4.2.1) -> (M,), g = 1 at the goal."""
         if s is None or self.n_modules == 0:
             return np.zeros(self.n_modules)
-        return np.minimum(cq.max_q(self.Q, s) * self._norm(), 1.0)
+        g = np.clip(cq.max_q(self.Q, s), 0.0, 1.0)
+        g[self.goals == s.idx[np.argmax(s.w)]] = 1.0
+        return g
 
     def state_activations(self, idx: np.ndarray) -> np.ndarray:
         """Goal state activations at representative states -> (M, len(idx))."""
-        return np.minimum(self.V[:, idx] * self._norm()[:, None], 1.0)
+        g = np.clip(self.V[:, idx], 0.0, 1.0)
+        g[self.goals[:, None] == idx[None, :]] = 1.0
+        return g
 
     def policy(self, m: int, s: Contribution) -> np.ndarray:
         """Module m's optimal action contribution at s (eq. 4.2) -> (A,)."""
@@ -230,10 +227,15 @@ class Layer:
 
         1 neighbours: representative states whose contribution exceeds T; 2 none -> exit; 3 the query module:
         one whose goal is a neighbour (the nearest, if several); 4 V_max^noquery: the highest goal state
-        activation of the other modules at each neighbour; 5 no query and max V^noquery low -> add a module
-        (its goal: the neighbour where V^noquery is lowest, ties to the nearest); 6 a query and min V^noquery
-        high -> delete it; 7 otherwise move the query's goal to the neighbour where V^noquery is lowest
-        (our choice: only if it is lower than at the current goal by move_margin, so goals do not jitter).
+        activation of the other modules at each neighbour; 5 no query and max V^noquery low -> add a module;
+        6 a query and min V^noquery high -> delete it; 7 otherwise move the query's goal to the neighbour
+        where V^noquery is lowest.
+
+        Our choices where the thesis is silent: a new module's goal is the nearest neighbour (the situation
+        the robot is in); a goal (new or moved) must be a state that has been the nearest state of at least
+        min_visits situations -- the others' activation is low at a state nobody has experienced, which says
+        nothing about the distance to their goals, and goals drifted there would never be reached; a move
+        needs the others' activation to be lower by move_margin, so goals do not jitter.
         """
         p = self.p
         big = s.w > p.neighbor
@@ -243,26 +245,29 @@ class Layer:
         w_nb = s.w[big]
         M = self.n_modules
         if M:
-            in_nb = np.isin(self.goals, nb)
+            hit = self.goals[:, None] == nb[None, :]  # (M, k): module m's goal is neighbour k
             query = None
-            if in_nb.any():
-                cand = np.flatnonzero(in_nb)
-                wgoal = np.array([w_nb[nb == self.goals[c]][0] for c in cand])
-                query = int(cand[np.argmax(wgoal)])
+            if hit.any():
+                score = (hit * w_nb).max(axis=1)  # the contribution at each module's goal
+                query = int(np.argmax(score))
             G = self.state_activations(nb)
-            others = np.delete(G, query, axis=0) if query is not None else G
-            vno = others.max(axis=0) if others.shape[0] else np.zeros(nb.size)
+            if query is not None:
+                G[query] = -1.0
+            vno = np.maximum(G.max(axis=0), 0.0) if M > (query is not None) else np.zeros(nb.size)
         else:
             query, vno = None, np.zeros(nb.size)
-        lowest = int(np.lexsort((-w_nb, vno))[0])  # lowest V^noquery, ties to the largest contribution
+        known = self.visits[nb] >= p.min_visits
         if query is None:
-            if vno.max() < p.add_below and M < p.max_modules:
-                return self.add(int(nb[lowest]))
+            nearest = int(np.argmax(w_nb))
+            if vno.max() < p.add_below and M < p.max_modules and known[nearest]:
+                return self.add(int(nb[nearest]))
             return None
         if vno.min() > p.delete_above:
             return self.delete(query)
         here = int(np.flatnonzero(nb == self.goals[query])[0])
-        if lowest != here and vno[here] - vno[lowest] > p.move_margin:
+        cand = np.where(known, vno, np.inf)
+        lowest = int(np.argmin(cand))
+        if lowest != here and np.isfinite(cand[lowest]) and vno[here] - vno[lowest] > p.move_margin:
             return self.move(query, int(nb[lowest]))
         return None
 
@@ -271,7 +276,6 @@ class Layer:
         S, A = self.n_states, self.n_actions
         self.Q = np.concatenate([self.Q, np.zeros((1, S, A))])
         self.V = np.concatenate([self.V, np.zeros((1, S))])
-        self.vmax = np.append(self.vmax, 0.0)
         self.goal_keys = np.append(self.goal_keys, self.state_keys[goal])
         self.goals = np.append(self.goals, goal)
         mid = self.next_id
@@ -295,7 +299,6 @@ class Layer:
         ev = ModuleEvent("deleted", self.index, int(self.ids[m]), int(self.goal_keys[m]))
         self.Q = np.delete(self.Q, m, axis=0)
         self.V = np.delete(self.V, m, axis=0)
-        self.vmax = np.delete(self.vmax, m)
         self.goal_keys = np.delete(self.goal_keys, m)
         self.goals = np.delete(self.goals, m)
         self.ids = np.delete(self.ids, m)
@@ -320,13 +323,13 @@ class Layer:
             if ok.any():
                 batch = Batch.make(s_i[ok], s_w[ok], a_i[ok], a_w[ok], n_i[ok], n_w[ok], self.n_states,
                                    self.n_actions)
-                reward = (n_w[ok] * (n_i[ok] == self.goals[m])).sum(axis=1)
+                nearest = n_i[ok][np.arange(int(ok.sum())), np.argmax(n_w[ok], axis=1)]
+                reward = (nearest == self.goals[m]).astype(float)
                 Qm = self.Q[m]
                 for _ in range(self.p.replay_sweeps):
                     if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward) < 1e-6:
                         break
         self.V[m] = self.Q[m].max(axis=1)
-        self.vmax = self.V.max(axis=1)
 
     @staticmethod
     def _pad_index(keys: np.ndarray, w: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -345,8 +348,8 @@ class Layer:
         self.Q = np.concatenate([self.Q, np.zeros((M, S + 1, 1))], axis=2)
         self.state_keys = np.append(self.state_keys, key)
         self.action_keys = np.append(self.action_keys, key)
-        self.V = self.Q.max(axis=2)
-        self.vmax = self.V.max(axis=1)
+        self.visits = np.append(self.visits, 0)
+        self.refresh()
 
     def remove_key(self, key: int) -> list[ModuleEvent]:
         """A lower module was deleted: drop its state and action; modules whose goal it was are deleted."""
@@ -356,28 +359,29 @@ class Layer:
         self.Q = np.delete(np.delete(self.Q, si, axis=1), ai, axis=2)
         self.state_keys = np.delete(self.state_keys, si)
         self.action_keys = np.delete(self.action_keys, ai)
+        self.visits = np.delete(self.visits, si)
         self.goals = np.searchsorted(self.state_keys, self.goal_keys).astype(np.int64)
-        self.V = self.Q.max(axis=2) if self.n_actions else np.zeros(self.Q.shape[:2])
-        self.vmax = self.V.max(axis=1) if self.n_states else np.zeros(self.n_modules)
+        self.refresh()
         return events
 
     # -- save / restore -----------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
         return {"index": self.index, "state_keys": self.state_keys.copy(), "action_keys": self.action_keys.copy(),
                 "Q": self.Q.copy(), "goal_keys": self.goal_keys.copy(), "ids": self.ids.copy(),
-                "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state()}
+                "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state(),
+                "visits": self.visits.copy()}
 
     @classmethod
     def from_state(cls, st: dict[str, Any], params: LayerParams) -> Layer:
         layer = cls(st["index"], st["state_keys"], st["action_keys"], params)
         layer.Q = np.array(st["Q"], dtype=float).reshape(len(st["ids"]), len(st["state_keys"]),
                                                           len(st["action_keys"]))
-        layer.V = layer.Q.max(axis=2) if layer.n_actions else np.zeros(layer.Q.shape[:2])
-        layer.vmax = layer.V.max(axis=1) if layer.n_states else np.zeros(layer.Q.shape[0])
         layer.goal_keys = np.array(st["goal_keys"], dtype=np.int64)
         layer.goals = np.searchsorted(layer.state_keys, layer.goal_keys).astype(np.int64)
         layer.ids = np.array(st["ids"], dtype=np.int64)
+        layer.refresh()
         layer.next_id = int(st["next_id"])
         layer.n_updates = int(st["n_updates"])
+        layer.visits = np.array(st["visits"], dtype=np.int64)
         layer.buffer.restore(st["buffer"])
         return layer
