@@ -61,6 +61,12 @@ def test_terminal_part_of_the_next_situation_is_not_bootstrapped():
     assert delta[0] == pytest.approx(1.0 - 1.85)
 
 
+def test_the_target_can_be_clipped_to_the_range_of_the_values():
+    Q = Q0.copy()
+    delta = cq.update(Q, S, A, 0.5, Contribution.one(0), 0.1, 0.9, bounds=(0.0, 1.0))
+    assert delta[0] == pytest.approx(1.0 - 1.85)
+
+
 def test_batch_update_of_one_transition_is_eq_4_4():
     Q = Q0[0].copy()
     seq = Q0.copy()
@@ -107,6 +113,8 @@ def test_bottom_space_of_two_cameras_has_162_states():
 def test_higher_layer_state_is_the_normalised_activation_pattern():
     p = activation_pattern(np.array([0.0, 0.5, 0.02, 1.5]), floor=0.05)
     assert p.idx.tolist() == [1, 3] and p.w.tolist() == [0.25, 0.75]
+    p = activation_pattern(np.array([0.6, 0.2, 0.9, 0.5]), floor=0.6)  # relative to the strongest (0.9)
+    assert p.idx.tolist() == [0, 2] and p.w.tolist() == pytest.approx([0.4, 0.6])
     assert activation_pattern(np.zeros(3)) is None
     np.testing.assert_allclose(complementary([[1, 2], [3]]), [1, 2, 3])
     np.testing.assert_allclose(multiplicative([[1, 2], [3, 4]]), [3, 4, 6, 8])

@@ -147,7 +147,8 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     layers = [{"modules": layer.n_modules, "states": layer.n_states, "actions": layer.n_actions}
               for layer in agent.h.layers]
     return {"modules_per_layer": modules, "steps": steps, "thesis_modules_per_layer": [40, 15, 4, 1],
-            "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached")},
+            "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
+                                            "readings", "target_state", "target_module_goal")},
             "coverage": cover, "layers": layers, "events": counts,
             "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2)}
 
@@ -175,9 +176,13 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             trace: list[dict] = []
             path = [(pose.x, pose.y)]
             k = 0
+            first = {"state": None, "module": None}  # first step each reading of "reached" held
             while not (step.outcome.done or k >= cfg.max_steps or agent.is_reached(step.percept)):
                 step = sim.step(agent.act(step))
                 k += 1
+                for key, hit in agent.reached_now(agent.observe(step.percept)).items():
+                    if hit and first[key] is None:
+                        first[key] = k
                 path.append((step.snapshot.robot.x, step.snapshot.robot.y))
                 if n == cfg.showcase:
                     trace.append(_trace(agent, k))
@@ -185,7 +190,8 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
                     ctx.record(step, n + 1, _scalars(agent))
             ok = agent.is_reached(step.percept)
             results.append({"start": n, "x": pose.x, "y": pose.y, "heading_deg": math.degrees(pose.heading),
-                            "reached": int(ok), "steps": k})
+                            "reached": int(ok), "steps": k, "state_reached_at": first["state"],
+                            "module_goal_reached_at": first["module"]})
             ctx.event(f"reach start {n}: {'reached' if ok else 'not reached'} after {k} steps")
             paths.append((np.array(path), ok))
             if n == cfg.showcase:
@@ -193,9 +199,19 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             bar.update()
     write_csv(ctx.out / "reach.csv", results)
     ok_steps = [r["steps"] for r in results if r["reached"]]
-    return {"success_rate": len(ok_steps) / len(results) if results else None,
-            "median_steps": float(np.median(ok_steps)) if ok_steps else None, "starts": len(results),
-            "reached": len(ok_steps), "paths": paths, "showcase": showcase or []}
+    n = len(results)
+    readings = {}
+    for key, col in (("state", "state_reached_at"), ("module", "module_goal_reached_at")):
+        hits = [r[col] for r in results if r[col] is not None]
+        readings[key] = {"success_rate": len(hits) / n if n else None,
+                         "median_steps": float(np.median(hits)) if hits else None}
+    states = agent.target_states()
+    return {"success_rate": len(ok_steps) / n if n else None,
+            "median_steps": float(np.median(ok_steps)) if ok_steps else None, "starts": n,
+            "reached": len(ok_steps), "criterion": agent.cfg.reached, "readings": readings,
+            "target_state": agent.describe_state(0, states["state"]),
+            "target_module_goal": agent.describe_state(0, states["module"]),
+            "paths": paths, "showcase": showcase or []}
 
 
 def _trace(agent: Ch4Agent, k: int) -> dict:

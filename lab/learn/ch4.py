@@ -116,8 +116,8 @@ class Ch4Config:
     replay_sweeps: int = param(60, "Batch sweeps of eq. 4.4 over those transitions.", lo=0, hi=10000)
     replay_on_move: bool = param(False, "Also retrain a moved module on the replay (else it keeps its values).")
     max_modules: int = param(200, "Most modules per layer.", lo=1, hi=10000)
-    pattern_floor: float = param(0.05, "Lower goal state activations below this are left out of a higher "
-                                 "layer's state.", lo=0.0, hi=1.0)
+    pattern_floor: float = param(0.5, "Lower goal state activations below this fraction of the strongest are "
+                                 "left out of a higher layer's state.", lo=0.0, hi=1.0)
     hysteresis: float = param(0.02, "A higher layer's state changes when another lower module's activation "
                               "exceeds the dominant one's by this.", lo=0.0, hi=1.0)
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
@@ -131,6 +131,10 @@ class Ch4Config:
     handle_threshold: float = param(0.3, "4.2.6: a module can handle the situation if its goal state "
                                     "activation there exceeds this.", lo=0.0, hi=1.0)
     epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
+    reached: str = param("state", "When a target counts as reached: the situation's nearest representative state "
+                         "is the target's ('state'), or the goal of the bottom module nearest the target "
+                         "('module', as 4.3.2 reads: 'reached the target position using this module').",
+                         choices=("state", "module"))
     learn_in_task: bool = param(False, "Keep learning (and distributing) while pursuing a target.")
 
     def check(self) -> str:
@@ -174,7 +178,7 @@ class Ch4Agent:
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
-        self.strategy = TaskStrategy(cfg.handle_threshold)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.reached_activation)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
@@ -261,13 +265,25 @@ class Ch4Agent:
         s = self.space.contribution(obs)
         return None if s is None else int(s.idx[np.argmax(s.w)])
 
+    def target_states(self) -> dict[str, int | None]:
+        """The target as representative states: its own nearest one, and the goal of the bottom module
+        nearest it (the module the strategy of 4.2.6 starts from)."""
+        if self.target_obs is None or self.strategy.target is None:
+            return {"state": None, "module": None}
+        bottom = self.h.layers[0]
+        module = None
+        if bottom.n_modules:
+            module = int(bottom.goals[TaskStrategy.nearest(bottom, self.strategy.target)])
+        return {"state": self.nearest_state(self.target_obs), "module": module}
+
+    def reached_now(self, obs: dict[str, Centroid]) -> dict[str, bool]:
+        now = self.nearest_state(obs)
+        return {k: now is not None and v is not None and now == v for k, v in self.target_states().items()}
+
     def is_reached(self, percept: Percept) -> bool:
-        """The task's end (for ``Simulation.is_reached``): the situation's nearest representative state is
-        the target's."""
-        if self.target_obs is None:
-            return False
-        now = self.nearest_state(self.observe(percept))
-        return now is not None and now == self.nearest_state(self.target_obs)
+        """The task's end (for ``Simulation.is_reached``), by ``[learner] reached``: the situation's nearest
+        representative state is the target's own, or the goal state of the bottom module nearest the target."""
+        return self.reached_now(self.observe(percept))[self.cfg.reached]
 
     def handle(self, command: object) -> bool:
         if isinstance(command, SetExploration):

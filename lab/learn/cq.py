@@ -118,12 +118,14 @@ def max_q(Q: np.ndarray, s: Contribution) -> np.ndarray:
 
 
 def update(Q: np.ndarray, s: Contribution, a: Contribution, r: np.ndarray | float, s_next: Contribution,
-           alpha: float, gamma: float, terminal: np.ndarray | float = 0.0) -> np.ndarray:
+           alpha: float, gamma: float, terminal: np.ndarray | float = 0.0,
+           bounds: tuple[float, float] | None = None) -> np.ndarray:
     """Continuous Q update, eq. 4.4, in place for every module (each with its own reward r_m):
 
     Q_ij <- Q_ij + alpha w_i^s w_j^a (r + gamma (1 - terminal) V(s') - Q(s, a)), V(s') = max Q of eq. 4.3.
     ``terminal`` (per module, in [0, 1]) is the part of s' where the module's task ends (0: eq. 4.4 as
-    printed). Returns the TD errors (M,).
+    printed); ``bounds`` clip the target r + gamma V(s') to the range the true values lie in (None: eq. 4.4
+    as printed). Returns the TD errors (M,).
     """
     M, S, A = Q.shape
     v_next = max_q(Q, s_next) * (1.0 - np.asarray(terminal, float))
@@ -131,13 +133,16 @@ def update(Q: np.ndarray, s: Contribution, a: Contribution, r: np.ndarray | floa
     ww = np.outer(s.w, a.w).ravel()
     Q2 = Q.reshape(M, S * A)
     block = Q2[:, flat]
-    delta = np.asarray(r, float) + gamma * v_next - block @ ww
+    target = np.asarray(r, float) + gamma * v_next
+    if bounds is not None:
+        target = np.clip(target, *bounds)
+    delta = target - block @ ww
     Q2[:, flat] = block + (alpha * delta)[:, None] * ww
     return delta
 
 
 def batch_update(Q: np.ndarray, batch: Batch, r: np.ndarray, alpha: float, gamma: float,
-                 terminal: np.ndarray | float = 0.0) -> float:
+                 terminal: np.ndarray | float = 0.0, bounds: tuple[float, float] | None = None) -> float:
     """Eq. 4.4 applied to a batch of N transitions at once for one module, Q (S, A) in place.
 
     Each Q_ij moves by alpha times the contribution-weighted mean of the TD errors of the transitions that
@@ -151,7 +156,10 @@ def batch_update(Q: np.ndarray, batch: Batch, r: np.ndarray, alpha: float, gamma
     cross = Qn[np.arange(N)[:, None, None], np.arange(k)[None, :, None], best[:, None, :]]  # (N, k, k)
     v_next = np.einsum("nij,ni,nj->n", cross, batch.n_w, batch.n_w) * (1.0 - np.asarray(terminal, float))
     flatQ = Q.reshape(S * A)
-    delta = r + gamma * v_next - (flatQ[batch.flat] * batch.ww).sum(axis=1)
+    target = r + gamma * v_next
+    if bounds is not None:
+        target = np.clip(target, *bounds)
+    delta = target - (flatQ[batch.flat] * batch.ww).sum(axis=1)
     num = np.bincount(batch.flat.ravel(), (batch.ww * delta[:, None]).ravel(), S * A)
     step = alpha * num / np.maximum(batch.den, 1.0)
     flatQ += step

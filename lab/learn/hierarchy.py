@@ -47,7 +47,7 @@ class HierarchyParams:
 
     bottom: LayerParams = field(default_factory=LayerParams)
     higher: LayerParams = field(default_factory=lambda: LayerParams(gamma=0.8))
-    pattern_floor: float = 0.05  # lower activations below this are left out of a higher state
+    pattern_floor: float = 0.5  # lower activations below this fraction of the strongest are left out
     hysteresis: float = 0.02  # the dominant lower module changes only if another's g is this much higher
     hold_cap: int = 300  # most bottom steps one higher action lasts
     bottom_cap: int = 40  # most steps one bottom transition lasts
@@ -343,20 +343,36 @@ class TaskStrategy:
     representative state of that module -- and the search repeats there. Our reading of "its Q": the
     normalised Q, i.e. its goal state activation g at the current situation, so one threshold serves every
     layer. If no layer can handle the situation the top layer's nearest module is activated anyway. One
-    module per layer is active; an active higher module sends the behavior activation of eq. 4.2 (the lower
-    module with the largest weight) and keeps it until its layer's action ends (see :class:`Clock`).
-    The search is redone every step, so control returns down as soon as a lower module can handle it.
+    module per layer is active. An active higher module sends its behavior activation to one lower module and
+    keeps it until its layer's action ends (see :class:`Clock`). Which one is our choice: eq. 4.2 alone
+    (the largest weight of a*) often names a lower module that cannot handle the current situation, which
+    then follows a policy it has no values for, or one already at its goal, which does nothing. So each lower
+    module j not yet at its goal (g below the reached activation) is scored by the higher module's Q for
+    activating it (eq. 4.1 with a = e(j)) times j's own goal state activation now -- its ability to get there
+    -- and the best is activated; if no score is positive, the largest weight of a* (eq. 4.2). The search is
+    redone every step, so control returns down as soon as a lower module can handle the situation.
     """
 
-    def __init__(self, threshold: float):
+    def __init__(self, threshold: float, reached: float = 0.9):
         self.threshold = threshold
+        self.reached = reached
         self.target: Contribution | None = None
         self.last: Decision | None = None
+
 
     @staticmethod
     def nearest(layer: Layer, t: Contribution) -> int:
         at_goal = t.dense(layer.n_states)[layer.goals]
         return int(np.lexsort((-layer.activations(t), -at_goal))[0])
+
+    def command(self, layer: Layer, m: int, p: Contribution, g_lower: np.ndarray, a_star: np.ndarray) -> int:
+        """The lower module that module m of a higher layer activates (see the class docstring)."""
+        if g_lower.size == layer.n_actions:
+            q = p.w @ layer.Q[m][p.idx]  # Q(p, e(j)) of eq. 4.1 for every lower module j
+            score = np.where(g_lower < self.reached, q * g_lower, 0.0)
+            if score.max() > 0:
+                return int(np.argmax(score))
+        return int(np.argmax(a_star))
 
     def decide(self, h: Hierarchy) -> Decision:
         L = len(h.layers)
@@ -399,7 +415,7 @@ class TaskStrategy:
                     hit = np.flatnonzero(lower.ids == seg.command)
                     j = int(hit[0]) if hit.size else None
                 if j is None:
-                    j = int(np.argmax(a_star))
+                    j = self.command(layer, m, p, h.g[k - 1], a_star)
                     if seg is not None:
                         seg.command, seg.commander = int(lower.ids[j]), int(layer.ids[m])
                 behavior[k - 1] = a_star

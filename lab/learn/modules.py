@@ -4,7 +4,9 @@ All modules of a layer share the layer's representative states and actions; thei
 ``Q[modules, states, actions]``. Each module has its own goal state (a representative state) and gets
 reward 1 at its goal, 0 elsewhere, so its state value says how close the situation is to its goal
 (Fig. 4.2). Every module learns from every transition of the shared stream of experience, off-policy, in
-one vectorised step (eq. 4.4).
+one vectorised step (eq. 4.4). The target of eq. 4.4 is clipped to [0, 1], the range of the true values:
+interpolated states (and the dense activation patterns of higher layers) otherwise let the max of eq. 4.3
+feed on its own overestimates -- we measured values of 1.8 at a higher layer.
 
 Our reading where the thesis is silent: a situation is *at* a module's goal when the goal is its nearest
 representative state (the largest contribution), and reaching its goal ends the module's task (the
@@ -187,7 +189,7 @@ class Layer:
         if self.n_modules == 0:
             return
         r = self.rewards(s_next)
-        cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma, terminal=r)
+        cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma, terminal=r, bounds=(0.0, 1.0))
         self.V[:, s.idx] = self.Q[:, s.idx, :].max(axis=2)
         self.n_updates += 1
 
@@ -327,7 +329,8 @@ class Layer:
                 reward = (nearest == self.goals[m]).astype(float)
                 Qm = self.Q[m]
                 for _ in range(self.p.replay_sweeps):
-                    if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward) < 1e-6:
+                    if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward,
+                                       (0.0, 1.0)) < 1e-6:
                         break
         self.V[m] = self.Q[m].max(axis=1)
 

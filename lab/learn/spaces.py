@@ -133,9 +133,15 @@ class CompositeSpace:
 
 
 def activation_pattern(g: np.ndarray, floor: float = 0.0) -> Contribution | None:
-    """A higher layer's state (4.2.3): the lower modules' goal state activations g, those >= floor kept,
-    normalised to sum one. None when no lower module is active."""
-    return Contribution.from_dense(np.clip(g, 0.0, None), floor)
+    """A higher layer's state (4.2.3): the lower modules' goal state activations g, normalised to sum one.
+
+    Activations below ``floor`` times the strongest one are left out (our choice: the pattern is then the
+    few lower modules the situation is close to, not a haze of small values). None when no lower module
+    is active."""
+    g = np.clip(g, 0.0, None)
+    if g.size == 0 or g.max() <= 0:
+        return None
+    return Contribution.from_dense(np.where(g >= floor * g.max(), g, 0.0))
 
 
 def complementary(patterns: Sequence[np.ndarray]) -> np.ndarray:
