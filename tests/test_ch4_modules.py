@@ -135,6 +135,9 @@ def test_a_higher_layer_follows_its_lower_modules_by_key():
     events = up.remove_key(3)  # the lower module that was the first module's goal
     assert [e.kind for e in events] == ["deleted"] and up.n_modules == 1
     assert up.state_keys.tolist() == [0, 1, 7] and up.goal_keys.tolist() == [0] and up.goals.tolist() == [0]
+    up.Q[:] = 1.0
+    up.forget_key(7)  # lower module 7 moved its goal
+    assert up.Q[:, 2, :].max() == 0 and up.Q[:, :, 2].max() == 0 and up.Q[:, :2, :2].min() == 1.0
     c = up.to_index(np.array([1, 3, 7]), np.array([0.2, 0.5, 0.3]))
     assert c.idx.tolist() == [1, 2] and c.w.tolist() == pytest.approx([0.4, 0.6])
 

@@ -237,6 +237,9 @@ class Hierarchy:
             up = self.layers[k + 1]
             if ev.kind == "added":
                 up.insert_key(ev.module)
+            elif ev.kind == "moved":  # same id, another goal: the layer above learns about it afresh
+                up.forget_key(ev.module)
+                self.clocks[k + 1].forget(ev.module)
             elif ev.kind == "deleted":
                 self.clocks[k + 1].forget(ev.module)
                 for e in up.remove_key(ev.module):

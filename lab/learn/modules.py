@@ -354,6 +354,14 @@ class Layer:
         self.visits = np.append(self.visits, 0)
         self.refresh()
 
+    def forget_key(self, key: int) -> None:
+        """A lower module moved its goal: what this layer knew about it (as a state and as an action) is void."""
+        si = np.flatnonzero(self.state_keys == key)
+        ai = np.flatnonzero(self.action_keys == key)
+        self.Q[:, si, :] = 0.0
+        self.Q[:, :, ai] = 0.0
+        self.refresh()
+
     def remove_key(self, key: int) -> list[ModuleEvent]:
         """A lower module was deleted: drop its state and action; modules whose goal it was are deleted."""
         events = [self.delete(m) for m in np.flatnonzero(self.goal_keys == key)[::-1]]
