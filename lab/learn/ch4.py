@@ -94,31 +94,32 @@ class Ch4Config:
                            "'share' equally (see lab/learn/spaces.py).", choices=("first", "share"))
     torque_grid: int = param(3, "Representative torques per wheel (4.3.1: 3, i.e. 3 x 3 actions).", lo=2, hi=9)
     alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
-    gamma: float = param(0.9, "Discount per bottom transition (an action lasts until the state changes).",
+    gamma: float = param(0.5, "Discount per bottom transition (an action lasts until the state changes).",
                          lo=0.0, hi=1.0)
-    gamma_higher: float = param(0.8, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
+    gamma_higher: float = param(0.7, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
     neighbor: float = param(0.2, "T of 4.2.4 step 1 at the bottom: neighbours have a larger contribution.",
                             lo=0.0, hi=1.0)
     neighbor_higher: float = param(0.2, "T of 4.2.4 step 1 at higher layers.", lo=0.0, hi=1.0)
-    add_below: float = param(0.3, "4.2.4 step 5: the others' activations are 'low' below this (bottom).",
+    add_below: float = param(0.5, "4.2.4 step 5: the others' activations are 'low' below this (bottom).",
                              lo=0.0, hi=1.0)
-    add_below_higher: float = param(0.3, "4.2.4 step 5 at higher layers.", lo=0.0, hi=1.0)
-    delete_above: float = param(0.8, "4.2.4 step 6: the others' activations are 'high' above this (bottom).",
+    add_below_higher: float = param(0.5, "4.2.4 step 5 at higher layers.", lo=0.0, hi=1.0)
+    delete_above: float = param(0.85, "4.2.4 step 6: the others' activations are 'high' above this (bottom).",
                                 lo=0.0, hi=1.0)
-    delete_above_higher: float = param(0.8, "4.2.4 step 6 at higher layers.", lo=0.0, hi=1.0)
-    move_margin: float = param(0.05, "4.2.4 step 7: move only to a neighbour this much less activated.",
+    delete_above_higher: float = param(0.9, "4.2.4 step 6 at higher layers.", lo=0.0, hi=1.0)
+    move_margin: float = param(0.1, "4.2.4 step 7: move only to a neighbour this much less activated.",
                                lo=0.0, hi=1.0)
     min_visits: int = param(20, "A goal state (new or moved) must have been the nearest representative state "
                             "of this many situations.", lo=0, hi=1000000)
     min_visits_higher: int = param(5, "The same at higher layers.", lo=0, hi=1000000)
     replay: int = param(2000, "Recent transitions a module just added is trained on (0: none).", lo=0,
                         hi=100000)
-    replay_sweeps: int = param(60, "Batch sweeps of eq. 4.4 over those transitions.", lo=0, hi=10000)
+    replay_sweeps: int = param(30, "Most batch sweeps of eq. 4.4 over those transitions (they stop earlier "
+                               "when no value changes by more than 0.001).", lo=0, hi=10000)
     replay_on_move: bool = param(False, "Also retrain a moved module on the replay (else it keeps its values).")
     max_modules: int = param(200, "Most modules per layer.", lo=1, hi=10000)
     pattern_floor: float = param(0.5, "Lower goal state activations below this fraction of the strongest are "
                                  "left out of a higher layer's state.", lo=0.0, hi=1.0)
-    hysteresis: float = param(0.02, "A higher layer's state changes when another lower module's activation "
+    hysteresis: float = param(0.2, "A higher layer's state changes when another lower module's activation "
                               "exceeds the dominant one's by this.", lo=0.0, hi=1.0)
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
     bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
@@ -185,6 +186,7 @@ class Ch4Agent:
         self.obs: dict[str, Centroid] = {}
         self.target_obs: dict[str, Centroid] | None = None
         self.last_action: Contribution | None = None
+        self._action_key: tuple[float, float] | None = None
         self.last_torques = np.zeros(2)
         self.step_count = 0
         self.events: deque[str] = deque(maxlen=50)
@@ -202,6 +204,7 @@ class Ch4Agent:
         self.walk.begin_trial()
         self.obs = self.observe(step.percept)
         self.last_action = None
+        self._action_key = None
         self.h.observe(self.space.contribution(self.obs), None, learn=False)
 
     def act(self, step: Step) -> np.ndarray:
@@ -225,8 +228,11 @@ class Ch4Agent:
         if torques is None:
             torques = self.walk.act()
         self.last_torques = np.array(torques, float)
-        n = self.cfg.torque_grid
-        self.last_action = multilinear(((self.last_torques[0] + 1) / 2, (self.last_torques[1] + 1) / 2), (n, n))
+        key = (float(self.last_torques[0]), float(self.last_torques[1]))
+        if key != self._action_key:  # the same torques again: the same contribution object
+            n = self.cfg.torque_grid
+            self.last_action = multilinear(((key[0] + 1) / 2, (key[1] + 1) / 2), (n, n))
+            self._action_key = key
         return self.last_torques
 
     def end_trial(self, step: Step) -> None:
@@ -385,5 +391,6 @@ class Ch4Agent:
         self.step_count = int(state["step_count"])
         la = state["last_action"]
         self.last_action = None if la is None else Contribution(np.array(la[0]), np.array(la[1]))
+        self._action_key = None
         self.last_torques = np.array(state["last_torques"], float)
         self.events = deque(state["events"], maxlen=50)

@@ -143,7 +143,9 @@ def _nearest(c: Contribution) -> int:
 
 
 def _same(a: Contribution, b: Contribution) -> bool:
-    return a.idx.size == b.idx.size and bool(np.all(a.idx == b.idx)) and bool(np.allclose(a.w, b.w))
+    if a is b:
+        return True
+    return a.idx.size == b.idx.size and bool((a.idx == b.idx).all()) and bool((np.abs(a.w - b.w) < 1e-9).all())
 
 
 class Hierarchy:

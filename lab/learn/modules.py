@@ -105,7 +105,7 @@ class LayerParams:
     move_margin: float = 0.05  # step 7: move only if the others' activation there is this much lower
     min_visits: int = 20  # a goal state must have been the nearest state of this many situations
     replay: int = 2000  # recent transitions a module just added (or moved) is trained on (0: none)
-    replay_sweeps: int = 60  # batch sweeps over them (value travels one transition per sweep)
+    replay_sweeps: int = 30  # most batch sweeps over them (value travels one transition per sweep)
     replay_alpha: float = 0.5  # step of a batch sweep
     replay_on_move: bool = False  # a moved module forgets and is retrained on the replay too
     replay_width: int = 8  # representative states kept per remembered situation (largest contributions)
@@ -330,7 +330,7 @@ class Layer:
                 Qm = self.Q[m]
                 for _ in range(self.p.replay_sweeps):
                     if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward,
-                                       (0.0, 1.0)) < 1e-6:
+                                       (0.0, 1.0)) < 1e-3:
                         break
         self.V[m] = self.Q[m].max(axis=1)
 

@@ -138,10 +138,14 @@ def activation_pattern(g: np.ndarray, floor: float = 0.0) -> Contribution | None
     Activations below ``floor`` times the strongest one are left out (our choice: the pattern is then the
     few lower modules the situation is close to, not a haze of small values). None when no lower module
     is active."""
-    g = np.clip(g, 0.0, None)
-    if g.size == 0 or g.max() <= 0:
+    if g.size == 0:
         return None
-    return Contribution.from_dense(np.where(g >= floor * g.max(), g, 0.0))
+    top = g.max()
+    if top <= 0:
+        return None
+    idx = np.flatnonzero(g >= max(floor * top, 1e-12))
+    w = g[idx]
+    return Contribution(idx, w / w.sum())
 
 
 def complementary(patterns: Sequence[np.ndarray]) -> np.ndarray:
