@@ -114,6 +114,7 @@ def test_commands_and_bad_values():
     assert snap.target == {"omni/goal": (0.5, 0.1)}
     assert len(snap.strategy) >= 1 and snap.strategy[0].layer == 0
     assert sum(layer.active is not None for layer in snap.layers) >= 1
+    assert any("strategy:" in e and "activated" in e for e in snap.events)  # the escalation chain is logged
     assert agent.handle(SetTarget(from_current=True)) and set(agent.snapshot().target) >= {"omni/goal"}
     assert agent.handle(ClearTarget()) and agent.snapshot().target is None
     assert agent.handle(object()) is False

@@ -187,6 +187,7 @@ class Ch4Agent:
         self.target_obs: dict[str, Centroid] | None = None
         self.last_action: Contribution | None = None
         self._action_key: tuple[float, float] | None = None
+        self._control: tuple[int, int] | None = None  # (layer, module id) in control of the task
         self.last_torques = np.zeros(2)
         self.step_count = 0
         self.events: deque[str] = deque(maxlen=50)
@@ -205,6 +206,7 @@ class Ch4Agent:
         self.obs = self.observe(step.percept)
         self.last_action = None
         self._action_key = None
+        self._control = None
         self.h.observe(self.space.contribution(self.obs), None, learn=False)
 
     def act(self, step: Step) -> np.ndarray:
@@ -223,6 +225,7 @@ class Ch4Agent:
         torques = None
         if pursuing:
             d = self.strategy.decide(self.h)
+            self._note_escalation(d)
             if d.action is not None and not (self.epsilon > 0 and self.rng.random() < self.epsilon):
                 torques = np.clip(d.action @ self.torques, -1.0, 1.0)
         if torques is None:
@@ -237,6 +240,23 @@ class Ch4Agent:
 
     def end_trial(self, step: Step) -> None:
         pass
+
+    def _note_escalation(self, d) -> None:
+        """An event when the layer in control (4.2.6) or its module changes."""
+        top = next((e for e in reversed(d.chain) if e.activated), None)
+        key = None if top is None else (top.layer, top.module)
+        if key == self._control:
+            return
+        self._control = key
+        if top is None:
+            text = "strategy: no module can be activated"
+        else:
+            below = [f"layer {e.layer} module {e.module} g={e.q:.2f} < {e.threshold:.2f}" for e in d.chain
+                     if not e.activated]
+            why = ("; ".join(below) + " -> ") if below else ""
+            text = f"strategy: {why}layer {top.layer} module {top.module} activated (g={top.q:.2f})"
+        self.new_events.append(text)
+        self.events.append(f"step {self.step_count}: {text}")
 
     def describe(self, e: ModuleEvent | str) -> str:
         if isinstance(e, str):
