@@ -85,7 +85,10 @@ def bottom_goals(agent: Ch4Agent) -> list[dict]:
 
 
 def coverage(agent: Ch4Agent, visits: np.ndarray) -> dict:
-    """How well the bottom goals cover the visited representative states (a target of the issue)."""
+    """How well the bottom goals cover the visited representative states (a target of the issue): the
+    Chebyshev distance in grid steps from each visited state to the nearest goal in the same image (1 step:
+    the two can be neighbours of one situation), and the highest goal state activation there (the add
+    rule of 4.2.4 adds a module where it is below add_below)."""
     bottom = agent.h.layers[0]
     visited = np.flatnonzero(visits > 0)
     if bottom.n_modules == 0 or visited.size == 0:
@@ -136,7 +139,9 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             bar.update()
     explore_s = time.perf_counter() - t0
     modules = agent.modules_per_layer()
-    cover = coverage(agent, visits)
+    cover = coverage(agent, visits)  # every state that was ever a neighbour of the situation
+    experienced = agent.h.layers[0].visits >= agent.cfg.min_visits  # the states a goal may go to
+    cover_experienced = coverage(agent, experienced.astype(float))
     # -- phase 2: the reaching task -------------------------------------------------------------------------
     t1 = time.perf_counter()
     reach = _reach(scenario, sim, agent, ctx)
@@ -149,7 +154,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     return {"modules_per_layer": modules, "steps": steps, "thesis_modules_per_layer": [40, 15, 4, 1],
             "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
                                             "readings", "target_state", "target_module_goal")},
-            "coverage": cover, "layers": layers, "events": counts,
+            "coverage": cover, "coverage_experienced": cover_experienced, "layers": layers, "events": counts,
             "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2)}
 
 
