@@ -7,8 +7,6 @@ when given a target, "activates" the bottom module whose goal state is nearest t
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from lab.agent import ClearTarget, SetExploration, SetTarget
@@ -121,15 +119,3 @@ class FakeHierarchyAgent:
 
 def fake_hierarchy_factory(scenario, sim, rng):
     return FakeHierarchyAgent(rng), ""
-
-
-FAKE_SCENARIO = Path(__file__).parent / "data" / "fake-hierarchy.toml"
-
-
-def lab_agent_factory(scenario, sim, rng):
-    """The fake layered agent for tests/data/fake-hierarchy.toml, the scenario's own agent otherwise."""
-    if scenario.path.resolve() == FAKE_SCENARIO.resolve():
-        return fake_hierarchy_factory(scenario, sim, rng)
-    from lab.runtime import default_agent
-
-    return default_agent(scenario, sim, rng)

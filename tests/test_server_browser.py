@@ -1,5 +1,5 @@
 """The dashboard in a real browser (Debian's chromium via playwright): it loads, shows live images, obeys
-Pause / Play, moves the ball on a floor click, drives a target through the layered agent's view, serves two
+Pause / Play, moves the ball on a floor click, drives a target through the chapter-4 learner, serves two
 pages at once and refuses a bad value. Tests wait for states; they never assert frame rates."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-from fake_learners import FAKE_SCENARIO, lab_agent_factory
 
 from lab.server.browser import canvas_point, chromium_path
 
@@ -27,7 +26,7 @@ STEP = re.compile(r"step (\d+) · trial (\d+)")
 def lab():
     from lab.server.app import start
 
-    server = start("random-walk", port=0, seed=0, rate_hz=5.0, make_agent=lab_agent_factory)
+    server = start("random-walk", port=0, seed=0, rate_hz=5.0)
     yield server
     server.stop()
 
@@ -171,21 +170,26 @@ def test_two_pages_see_the_same_lab_and_leaving_does_not_disturb_it(page, lab, b
 
 
 def test_setting_a_target_makes_the_strategy_activate_a_module(page, lab):
-    from lab.runtime import LoadScenario
+    """The real chapter-4 learner: after a short exploration, "Use current view" sets the target situation and
+    the strategy of 4.2.6 activates a module, shown in the Learner tab and the log."""
+    from lab.runtime import LoadScenario, StepOnce
 
-    lab.runtime.call(LoadScenario(str(FAKE_SCENARIO), 1))
+    lab.runtime.call(LoadScenario("ch4-navigate", 0))
     try:
-        page.get_by_text("agent fake-hierarchy").first.wait_for(timeout=10000)
+        page.get_by_text("agent ch4").first.wait_for(timeout=20000)
+        start = lab.runtime.frame.step
+        lab.runtime.call(StepOnce(3000))  # explore long enough for the first bottom modules
+        lab.runtime.wait_for(lambda f: f.step >= start + 3000, timeout=120)
+        assert len(lab.runtime.frame.learner.layers[0].module_ids) >= 1
         page.get_by_role("tab", name="Cameras").click()
-        # viser's text inputs are not tied to their labels: find the input in the label's row
-        row = page.locator("label:text-is('Target centroids')").locator("xpath=../../..")
-        row.locator("input, textarea").first.fill("perspective/goal: 0.72, 0.31")
-        page.get_by_role("button", name="Set target").click()
-        f = lab.runtime.wait_for(lambda f: f.learner.layers[0].active is not None, timeout=10)
-        assert f.learner.layers[0].active == 1
+        page.get_by_role("button", name="Use current view").click()
+        lab.runtime.call(StepOnce(2))
+        f = lab.runtime.wait_for(lambda f: f.learner.target is not None and
+                                 any(layer.active is not None for layer in f.learner.layers), timeout=20)
+        assert any(e.activated for e in f.learner.strategy)
         page.get_by_role("tab", name="Learner").click()
         page.get_by_text("activated", exact=True).first.wait_for(timeout=10000)
         page.get_by_role("tab", name="Run").click()
-        page.get_by_text(re.compile(r"escalation: layer 0 module 1")).first.wait_for(timeout=10000)
+        page.get_by_text(re.compile(r"escalation: layer \d+ module \d+")).first.wait_for(timeout=10000)
     finally:
         lab.runtime.call(LoadScenario("random-walk", 0))
