@@ -20,6 +20,7 @@ KINDS: dict[str, str] = {
     "pca-goal": "lab.experiments.pca_goal",
     "approach": "lab.experiments.approach",
     "ch3": "lab.experiments.ch3",
+    "ch4": "lab.experiments.ch4",
 }
 
 

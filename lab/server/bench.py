@@ -1,0 +1,219 @@
+"""`lab bench --serve`: the dashboard's targets measured with a real browser (issue 5).
+
+1. The loop alone in fast mode, no server: steps per second (the baseline).
+2. The same loop with the viser server, the dashboard and one chromium page connected (the Cameras tab open):
+   steps per second, and what the page receives -- websocket message batches per second, camera-image
+   updates per second seen in the page's DOM, the canvas's animation frames per second -- and how often the
+   dashboard pushed a frame.
+3. Ball moves: clicks on the floor, and drags of the ball's gizmo (its x arrow, 0.5 m), each until the
+   world's ball is where the page put it: latency from the click (from the drag's last mouse move) to the
+   world, and the loop's share (from a command's submission to the published frame of the step that applied it).
+
+The CPU each part used (the loop thread, the dashboard thread, the other server threads, chromium) and the
+loop's CPU per step with and without the page separate the server's own overhead from the competition for
+the machine's cores. Needs playwright and Debian's chromium (the test extra and `apt-get install chromium`).
+Numbers depend on the machine and on what else runs: the browser renders in software on the loop's cores.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lab.errors import UserError
+from lab.runtime import Runtime
+from lab.world.commands import MoveBall, MoveRobot
+
+_COUNTERS_JS = """
+() => {
+  window.__lab = {imgs: 0, raf: 0};
+  const seen = new WeakSet();
+  const obs = new MutationObserver((ms) => { for (const m of ms) if (m.attributeName === 'src') window.__lab.imgs++; });
+  const watch = () => document.querySelectorAll("img[src^='blob:']").forEach((el) => {
+    if (!seen.has(el)) { seen.add(el); obs.observe(el, {attributes: true}); }
+  });
+  watch(); setInterval(watch, 200);
+  const tick = () => { window.__lab.raf++; requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+}
+"""
+
+
+def _cpu_s(tids: list[int], proc: str = "self") -> float:
+    """CPU seconds (user + system) of some threads (/proc/PID/task/TID/stat)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for tid in tids:
+        try:
+            fields = Path(f"/proc/{proc}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])
+        except OSError:
+            pass
+    return total / tick
+
+
+def _chromium_cpu_s() -> float:
+    total = 0.0
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            if b"chromium" in (d / "cmdline").read_bytes():
+                tids = [int(t.name) for t in (d / "task").iterdir()]
+                total += _cpu_s(tids, d.name)
+        except OSError:
+            pass
+    return total
+
+
+def _cpu_snapshot() -> dict[str, float]:
+    """CPU seconds so far: the loop thread, the dashboard thread, the rest of this process, chromium."""
+    ids = {t.name: t.native_id for t in threading.enumerate()}
+    loop = _cpu_s([ids["lab-loop"]]) if "lab-loop" in ids else 0.0
+    dash = _cpu_s([ids["lab-dashboard"]]) if "lab-dashboard" in ids else 0.0
+    t = os.times()
+    return {"loop": loop, "dashboard": dash, "process": t.user + t.system, "chromium": _chromium_cpu_s()}
+
+
+def _steps_per_s(rt: Runtime, seconds: float) -> float:
+    f0 = rt.frame
+    t0 = time.perf_counter()
+    time.sleep(seconds)
+    f1 = rt.frame
+    return (f1.step - f0.step) / (time.perf_counter() - t0)
+
+
+def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: float = 15.0, clicks: int = 12,
+                seed: int = 0) -> dict:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise UserError("lab bench --serve needs playwright: pip install -e '.[test]'") from None
+    from lab.server.app import start
+    from lab.server.browser import chromium_path, launch
+
+    if chromium_path() is None:
+        raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
+    out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz}
+    # 1. the loop alone
+    rt = Runtime(scenario, seed, mode="fast").start()
+    time.sleep(1.0)
+    cpu0, n0 = _cpu_snapshot()["loop"], rt.frame.step
+    out["steps_per_s_no_client"] = round(_steps_per_s(rt, seconds), 1)
+    cpu, n = _cpu_snapshot()["loop"] - cpu0, rt.frame.step - n0
+    out["loop_cpu_ms_per_step_no_client"] = round(cpu / max(n, 1) * 1e3, 3)
+    rt.stop()
+    # 2. with the dashboard and one browser
+    lab = start(scenario, port=0, seed=seed, mode="fast", rate_hz=rate_hz)
+    frames = [0]
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
+            page.goto(lab.url)
+            page.wait_for_selector("canvas", timeout=60000)
+            page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
+            page.locator("img[src^='blob:']").first.wait_for(timeout=30000)
+            page.evaluate(_COUNTERS_JS)
+            time.sleep(2.0)
+            c0 = page.evaluate("() => ({...window.__lab})")
+            w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
+            cpu0 = _cpu_snapshot()
+            time.sleep(seconds)
+            c1 = page.evaluate("() => ({...window.__lab})")
+            w1, r1, f1, dt = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter() - t0
+            cpu1 = _cpu_snapshot()
+            cpu = {k: (cpu1[k] - cpu0[k]) / dt for k in cpu0}
+            out["cores_used_by_loop_thread"] = round(cpu["loop"], 2)
+            out["cores_used_by_dashboard_thread"] = round(cpu["dashboard"], 2)
+            out["cores_used_by_other_server_threads"] = round(cpu["process"] - cpu["loop"] - cpu["dashboard"], 2)
+            out["cores_used_by_chromium"] = round(cpu["chromium"], 2)
+            out["load_average_1min"] = round(os.getloadavg()[0], 2)
+            out["loop_cpu_ms_per_step_one_client"] = round(cpu["loop"] * dt / max(f1.step - f0.step, 1) * 1e3, 3)
+            n_imgs = page.locator("img[src^='blob:']").count()
+            out["steps_per_s_one_client"] = round((f1.step - f0.step) / dt, 1)
+            out["client_over_no_client"] = round(out["steps_per_s_one_client"] / out["steps_per_s_no_client"], 3)
+            out["dashboard_pushes_per_s"] = round((r1 - r0) / dt, 1)
+            out["dashboard_push_ms"] = round(lab.dashboard.refresh_s / max(lab.dashboard.refreshes, 1) * 1e3, 2)
+            out["page_ws_messages_per_s"] = round((w1 - w0) / dt, 1)
+            out["page_image_elements"] = n_imgs
+            out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
+            out["page_canvas_frames_per_s"] = round((c1["raf"] - c0["raf"]) / dt, 1)
+            # 3. ball moves by floor clicks and gizmo drags
+            try:
+                _ball_moves(lab, page, clicks, out)
+            except Exception as e:  # report what was measured so far
+                out["ball_moves_error"] = f"{type(e).__name__}: {e}"
+            browser.close()
+    finally:
+        lab.stop()
+    out["targets"] = ("page >= 10 Hz: image updates and websocket batches; loop >= 75 % of no-client steps/s; "
+                      "dragged ball in the world within 100 ms")
+    return out
+
+
+def _ball_moves(lab, page, clicks: int, out: dict) -> None:
+    """Floor clicks and gizmo drags until the world's ball is where the page put it (section 3)."""
+    from lab.server.browser import canvas_point
+
+    client = next(iter(lab.server.get_clients().values()))
+    points = [np.array([-1.6, -1.0, 0.0]), np.array([-0.8, -0.4, 0.0])]
+    page.get_by_role("tab", name="World").click(timeout=60000)
+    e2e, loop, missed = [], [], 0
+    for k in range(clicks):
+        target = points[k % 2]
+        xy = canvas_point(page, client.camera, target)
+        t_click = time.perf_counter()
+        page.mouse.click(*xy)
+        try:
+            lab.runtime.wait_for(lambda f, t=target: f.last.snapshot.ball is not None and np.hypot(
+                f.last.snapshot.ball[0] - t[0], f.last.snapshot.ball[1] - t[1]) < 0.1, timeout=5)
+            e2e.append(time.perf_counter() - t_click)
+        except TimeoutError:
+            missed += 1
+        time.sleep(0.3)
+    drags, drag_missed = [], 0
+    for k in range(clicks):  # drag the ball's gizmo by its x arrow, 0.5 m either way
+        lab.runtime.call(MoveRobot(1.7, 1.2, 0.0))  # the robot and its gizmo out of the way
+        lab.runtime.call(MoveBall(-1.0 + 0.5 * (k % 2), -0.6))
+        time.sleep(0.5)  # the gizmo follows the ball at the dashboard's rate
+        s = lab.runtime.frame.last.snapshot
+        ball = np.array([s.ball[0], s.ball[1], s.ball_diameter / 2])
+        step = 0.5 if k % 2 == 0 else -0.5
+        grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
+        dest = canvas_point(page, client.camera, ball + [0.3 + step, 0.0, 0.0])
+        page.mouse.move(*grab)
+        page.mouse.down()
+        for j in range(1, 9):
+            page.mouse.move(grab[0] + (dest[0] - grab[0]) * j / 8, grab[1] + (dest[1] - grab[1]) * j / 8)
+        t_last = time.perf_counter()
+        page.mouse.up()
+        try:
+            lab.runtime.wait_for(lambda f, x=ball[0] + step: abs(f.last.snapshot.ball[0] - x) < 0.03,
+                                 timeout=5)
+            drags.append(time.perf_counter() - t_last)
+        except TimeoutError:
+            drag_missed += 1
+    out["ball_drags"] = clicks
+    out["ball_drags_missed"] = drag_missed
+    if drags:
+        out["ball_drag_to_world_ms_median"] = round(float(np.median(drags)) * 1e3, 1)
+        out["ball_drag_to_world_ms_max"] = round(float(np.max(drags)) * 1e3, 1)
+    for k in range(clicks):  # the loop's share: from submit() to the first frame with the ball there
+        target = points[k % 2]
+        t_sub = time.perf_counter()
+        lab.runtime.submit(MoveBall(float(target[0]), float(target[1])))
+        lab.runtime.wait_for(lambda f, t=target: np.hypot(f.last.snapshot.ball[0] - t[0],
+                                                          f.last.snapshot.ball[1] - t[1]) < 0.05, timeout=5)
+        loop.append(time.perf_counter() - t_sub)
+        time.sleep(0.1)
+    out["ball_clicks"] = clicks
+    out["ball_clicks_missed"] = missed
+    if e2e:
+        out["ball_click_to_world_ms_median"] = round(float(np.median(e2e)) * 1e3, 1)
+        out["ball_click_to_world_ms_max"] = round(float(np.max(e2e)) * 1e3, 1)
+    out["ball_command_to_world_ms_median"] = round(float(np.median(loop)) * 1e3, 2)
+    out["ball_command_to_world_ms_max"] = round(float(np.max(loop)) * 1e3, 2)
