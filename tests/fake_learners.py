@@ -1,5 +1,6 @@
 """Hand-made learner snapshots and a stand-in layered agent, to test the server against the snapshot contract
-(lab/learn/snapshots.py) while the real ch. 3 / ch. 4 learners live on other branches.
+(lab/learn/snapshots.py) without the cost of the real learners (tests with the real ch. 3 and ch. 4 learners:
+test_runtime.py, test_server_browser.py).
 
 FakeHierarchyAgent is a test double of the dashboard's wiring, not a learner: it drives a random walk and,
 when given a target, "activates" the bottom module whose goal state is nearest to it (4.2.6's first step).

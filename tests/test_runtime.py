@@ -177,3 +177,17 @@ def test_new_items_of_a_sliding_window():
     assert new_items([], ["a"]) == ["a"]
     assert new_items(["a", "b"], ["a", "b"]) == []
     assert new_items([1, 2], [7, 8]) == [7, 8]
+
+
+def test_a_live_ch3_session_runs_the_real_learner_and_its_view_draws_it():
+    """The dashboard's loop drives the chapter-3 learner as `lab run ch3-shoot` would; its Fig. 3.7 view
+    renders the learner's own snapshot."""
+    from lab.learn.snapshots import Ch3Snapshot
+    from lab.server.views import view_for
+
+    rt = Runtime("ch3-shoot", seed=0, mode="paused")
+    f = rt.advance(600)
+    assert f.agent_name == "ch3" and isinstance(f.learner, Ch3Snapshot)
+    assert f.step == 600 and f.trial >= 1  # 600 steps of 30 ms outlast the 8 s time limit
+    assert sum(f.learner.n_data) > 0 and f.learner.q.shape[0] == len(f.learner.states)
+    assert view_for(f.learner).__name__ == "Ch3View"
