@@ -45,6 +45,33 @@ def _to_draw(uv: np.ndarray) -> np.ndarray:
     return np.rint(np.clip(uv, -_LIMIT, _LIMIT) * ONE).astype(np.int32)
 
 
+def _draw16(uv16: np.ndarray) -> np.ndarray:
+    """_to_draw of uv16 / ONE, for coordinates already in 1/ONE pixels (the same numbers: ONE is a power of two)."""
+    uv16 = np.minimum(uv16, _LIMIT * ONE)
+    np.maximum(uv16, -_LIMIT * ONE, out=uv16)
+    return np.rint(uv16, out=uv16).astype(np.int32)
+
+
+def _near_clip_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each pattern of a quad's vertices in front of the near plane (bit i: vertex i), where each of the
+    8 slots of its clipped polygon comes from (i: vertex i, 4 + i: the crossing on edge i -> i + 1), which
+    slots are genuine vertices, and which edges cross the plane (see PerspectiveCamera._polygons)."""
+    src, keep, cross = np.zeros((16, 8), np.intp), np.zeros((16, 8), bool), np.zeros((16, 4), bool)
+    for code in range(16):
+        ina = [bool(code >> i & 1) for i in range(4)]
+        entry = next((4 + i for i in range(4) if not ina[i] and ina[(i + 1) % 4]), 0)
+        for i in range(4):
+            cross[code, i] = ina[i] != ina[(i + 1) % 4]
+            src[code, 2 * i] = i if ina[i] else entry
+            src[code, 2 * i + 1] = 4 + i if cross[code, i] else src[code, 2 * i]
+            keep[code, 2 * i], keep[code, 2 * i + 1] = ina[i], cross[code, i]
+    return src, keep, cross
+
+
+_CLIP_SRC, _CLIP_KEEP, _CLIP_CROSS = _near_clip_table()
+_BITS = np.array([1, 2, 4, 8])
+
+
 def _subdivide(segments: np.ndarray, max_len: float) -> np.ndarray:
     """Cut segments (n, 2, 3) into pieces no longer than max_len, shape (m, 2, 3)."""
     out = []
@@ -89,11 +116,23 @@ class PerspectiveCamera:
         self.static = np.concatenate([quads.reshape(-1, 3), pieces.reshape(-1, 3)])  # transformed per frame
         self.f = np.array([self.fx, self.fy])
         self.c = np.array([self.cx, self.cy])
+        # drawing coordinates in 1/ONE pixels: scaling by a power of two commutes with rounding, so
+        # x / z * (ONE f) + ONE c equals ONE (x / z * f + c) exactly
+        self.f16, self.c16 = self.f * ONE, self.c * ONE
+        self._Rt = self.R_cam @ self.t_cam
+        self._cand = np.empty((self.n_quads, 8, 3))  # buffers of _polygons, reused per frame
+        self._ext = np.empty((self.n_quads, 8, 4))
+        self._slot0 = 8 * np.arange(self.n_quads)[:, None]
+        # a polygon wholly more than 2 pixels beyond a side of the image colours no pixel: the least reach
+        # (right, down, left, up of the centre, 1/ONE pixels) of a polygon that may show
+        self._show = ONE * np.array([-2.0 - self.cx, -2.0 - self.cy, self.cx - (self.width + 1.0),
+                                     self.cy - (self.height + 1.0)])
         # polygons reaching beyond the guard band are cut to it before filling (see _guard_clip)
         self._guard_radius = 1.5 * max(self.width, self.height)
         g = self._guard_radius
         self._guard = np.array([[self.cx - g, self.cy - g], [self.cx + g, self.cy - g],
                                 [self.cx + g, self.cy + g], [self.cx - g, self.cy + g]], np.float32)
+        self._g16 = g * ONE
         self.goal_line_x = geometry.goal_mouth[0]
         self.base = np.empty((self.height, self.width, 3), np.uint8)
         self.base[:] = FLOOR
@@ -116,7 +155,7 @@ class PerspectiveCamera:
         # world -> robot: p_r = Rz(-heading) (p - robot); robot -> camera: p_c = R_cam (p_r - t_cam)
         rz = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         M = self.R_cam @ rz
-        m0 = -(M @ np.array([robot_x, robot_y, 0.0]) + self.R_cam @ self.t_cam)
+        m0 = -(M @ np.array([robot_x, robot_y, 0.0]) + self._Rt)
         return M, m0
 
     def project(self, points: np.ndarray, snapshot: WorldSnapshot) -> tuple[np.ndarray, np.ndarray]:
@@ -135,61 +174,74 @@ class PerspectiveCamera:
         Edge i (a -> b) yields two slots: a if a is in front, and the crossing point if the edge crosses the
         plane. A convex quad's dropped slots all lie between its exit and entry crossings, so each is filled
         with the entry point E: every polygon keeps 8 vertices (some repeated) and all polygons of a colour
-        can be drawn in one call. Returns pixel coordinates (q, 8, 2), which slots are genuine vertices
-        (q, 8), and which quads have any part in front of the near plane (q,).
+        can be drawn in one call. Which vertex or crossing goes to which slot depends only on which vertices
+        are in front (a 4-bit pattern, looked up in a table). Returns the pixel coordinates in 1/ONE pixels
+        (q, 8, 2), the patterns (q,) (0: wholly behind the plane) and, per quad, how far its polygon reaches
+        right, down, left and up of the image centre (q, 4), in 1/ONE pixels.
         """
         near = self.cfg.near
-        qb = qa[:, _NEXT]
-        za, zb = qa[..., 2], qb[..., 2]
-        ina, inb = za >= near, zb >= near
-        cross = ina != inb
-        t = np.divide(near - za, zb - za, out=np.zeros_like(za), where=cross)
-        inter = qa + t[..., None] * (qb - qa)
-        entry = (inter * (inb & ~ina)[..., None]).sum(axis=1)  # (q, 3): the out -> in crossing
-        pts = np.empty((qa.shape[0], 4, 2, 3))
-        pts[:, :, 0] = np.where(ina[..., None], qa, entry[:, None])
-        pts[:, :, 1] = np.where(cross[..., None], inter, pts[:, :, 0])
-        pts = pts.reshape(-1, 8, 3)
-        uv = pts[..., :2] / np.maximum(pts[..., 2:3], near) * self.f + self.c
-        keep = np.stack([ina, cross], axis=2).reshape(-1, 8)
-        return uv, keep, ina.any(axis=1)
+        za = qa[..., 2]
+        code = (za >= near) @ _BITS
+        dq = qa[:, _NEXT] - qa
+        t = np.divide(near - za, dq[..., 2], out=np.zeros_like(za), where=_CLIP_CROSS[code])
+        cand = self._cand  # per quad: its 4 vertices, then the crossing on each edge
+        cand[:, :4] = qa
+        np.multiply(t[..., None], dq, out=cand[:, 4:])
+        cand[:, 4:] += qa
+        pts = cand.reshape(-1, 3)[_CLIP_SRC[code] + self._slot0]
+        uv = pts[..., :2] / np.maximum(pts[..., 2:3], near)
+        uv *= self.f16
+        uv += self.c16
+        ext = self._ext
+        np.subtract(uv, self.c16, out=ext[..., :2])
+        np.negative(ext[..., :2], out=ext[..., 2:])
+        return uv, code, ext.max(axis=1)
 
-    def _guard_clip(self, uv: np.ndarray) -> np.ndarray | None:
-        """A convex polygon reaching far outside the image, cut to a guard band around it (filling cost
-        grows with a polygon's extent); None if it misses the band."""
-        area, inter = cv2.intersectConvexConvex(uv.astype(np.float32), self._guard)
+    def _guard_clip(self, uv16: np.ndarray) -> np.ndarray | None:
+        """A convex polygon (in 1/ONE pixels) reaching far outside the image, cut to a guard band around it
+        (filling cost grows with a polygon's extent); None if it misses the band."""
+        area, inter = cv2.intersectConvexConvex((uv16 / ONE).astype(np.float32), self._guard)
         if inter is None:  # no overlap, or a degenerate polygon (repeated vertex): fill it as it is
-            return None if area == 0 else _to_draw(uv)
+            return None if area == 0 else _draw16(uv16)
         return _to_draw(inter.reshape(-1, 2))
 
     # -- rendering -------------------------------------------------------------------------------------
     def render(self, snapshot: WorldSnapshot) -> np.ndarray:
-        """Draw the view from the robot's pose into the camera's buffer and return it (RGB, uint8)."""
+        """Draw the view from the robot's pose into the camera's buffer and return it (RGB, uint8).
+
+        Only what may show is drawn: line pieces in front of the near plane, and quads in front of it that
+        do not lie wholly beyond one side of the image (these would colour no pixel)."""
         img = self.image
         np.copyto(img, self.base)
         p = snapshot.robot
         M, m0 = self.world_to_camera(p.x, p.y, p.heading)
         cam = self.static @ M.T + m0
-        ng, nq = self.n_goal, self.n_quads
+        ng, nq4 = self.n_goal, 4 * self.n_quads
         if self.n_lines:
-            seg = cam[4 * nq:].reshape(-1, 2, 3)
-            seg = seg[(seg[:, :, 2] >= self.cfg.near).all(axis=1)]
-            cv2.polylines(img, _to_draw(seg[..., :2] / seg[..., 2:3] * self.f + self.c), False, LINE, 1,
-                          cv2.LINE_8, SHIFT)
-        uv, keep, vis = self._polygons(cam[: 4 * nq].reshape(-1, 4, 3))
-        d = uv - self.c
-        g = self._guard_radius
-        vis &= ~((d[..., 0] < -g).all(1) | (d[..., 0] > g).all(1) | (d[..., 1] < -g).all(1) | (d[..., 1] > g).all(1))
-        polys: list[np.ndarray | None] = list(_to_draw(uv))
-        for i in np.flatnonzero(vis & (np.abs(d) > g).any(axis=(1, 2))):
-            polys[i] = self._guard_clip(uv[i][keep[i]])
-        for i in np.flatnonzero(vis[:ng]):  # goal faces overlap in the image: one convex fill each
-            if polys[i] is not None:
-                cv2.fillConvexPoly(img, polys[i], self.goal_color, cv2.LINE_8, SHIFT)
+            seg = cam[nq4:].reshape(-1, 2, 3)
+            seg = seg[np.minimum(seg[:, 0, 2], seg[:, 1, 2]) >= self.cfg.near]
+            uv = seg[..., :2] / seg[..., 2:3]
+            uv *= self.f16
+            uv += self.c16
+            cv2.polylines(img, _draw16(uv), False, LINE, 1, cv2.LINE_8, SHIFT)
+        uv, code, reach = self._polygons(cam[:nq4].reshape(-1, 4, 3))
+        # quads in front of the near plane and not wholly beyond one side of the image
+        shown = np.flatnonzero((code > 0) & (reach >= self._show).all(axis=1)).tolist()
+        polys = _draw16(uv)
+        reach_l = reach.tolist()
+        drawn: dict[int, np.ndarray | None] = {}
+        for i in shown:
+            if max(reach_l[i]) > self._g16:
+                drawn[i] = self._guard_clip(uv[i][_CLIP_KEEP[code[i]]])
+            else:
+                drawn[i] = polys[i]
+        for i in shown:  # goal faces overlap in the image: one convex fill each
+            if i < ng and drawn[i] is not None:
+                cv2.fillConvexPoly(img, drawn[i], self.goal_color, cv2.LINE_8, SHIFT)
         ball_in_goal = snapshot.ball is not None and snapshot.ball[0] > self.goal_line_x
         if ball_in_goal:
             self._draw_ball(img, snapshot, M, m0)
-        walls = [polys[i] for i in np.flatnonzero(vis[ng:]) + ng if polys[i] is not None]
+        walls = [drawn[i] for i in shown if i >= ng and drawn[i] is not None]
         if walls:  # walls never overlap in the image: one even-odd fill for all
             cv2.fillPoly(img, walls, WALL, cv2.LINE_8, SHIFT)
         if snapshot.ball is not None and not ball_in_goal:
@@ -200,7 +252,10 @@ class PerspectiveCamera:
         """The ball as a disc of radius f r / z at its centre's projection (image diameter = f D / Z)."""
         r = snapshot.ball_diameter / 2
         bx, by = snapshot.ball
-        X, Y, Z = (M[:, 0] * bx + M[:, 1] * by + M[:, 2] * r + m0).tolist()
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M.tolist()
+        t0, t1, t2 = m0.tolist()
+        X, Y, Z = m00 * bx + m01 * by + m02 * r + t0, m10 * bx + m11 * by + m12 * r + t1, \
+            m20 * bx + m21 * by + m22 * r + t2
         if Z <= max(self.cfg.near, r):
             return
         u, v = self.cx + self.fx * X / Z, self.cy + self.fy * Y / Z
