@@ -121,7 +121,7 @@ class PerspectiveCamera:
         self.f16, self.c16 = self.f * ONE, self.c * ONE
         self._Rt = self.R_cam @ self.t_cam
         self._cand = np.empty((self.n_quads, 8, 3))  # buffers of _polygons, reused per frame
-        self._ext = np.empty((self.n_quads, 8, 4))
+        self._ext = np.empty((self.n_quads, 2, 8, 2))
         self._slot0 = 8 * np.arange(self.n_quads)[:, None]
         # a polygon wholly more than 2 pixels beyond a side of the image colours no pixel: the least reach
         # (right, down, left, up of the centre, 1/ONE pixels) of a polygon that may show
@@ -182,20 +182,22 @@ class PerspectiveCamera:
         near = self.cfg.near
         za = qa[..., 2]
         code = (za >= near) @ _BITS
-        dq = qa[:, _NEXT] - qa
-        t = np.divide(near - za, dq[..., 2], out=np.zeros_like(za), where=_CLIP_CROSS[code])
+        dq = qa.take(_NEXT, axis=1)
+        dq -= qa
+        t = near - za  # where no edge crosses, t is not used
+        np.divide(t, dq[..., 2], out=t, where=_CLIP_CROSS[code])
         cand = self._cand  # per quad: its 4 vertices, then the crossing on each edge
         cand[:, :4] = qa
         np.multiply(t[..., None], dq, out=cand[:, 4:])
         cand[:, 4:] += qa
-        pts = cand.reshape(-1, 3)[_CLIP_SRC[code] + self._slot0]
+        pts = cand.reshape(-1, 3).take(_CLIP_SRC[code] + self._slot0, axis=0)
         uv = pts[..., :2] / np.maximum(pts[..., 2:3], near)
         uv *= self.f16
         uv += self.c16
-        ext = self._ext
-        np.subtract(uv, self.c16, out=ext[..., :2])
-        np.negative(ext[..., :2], out=ext[..., 2:])
-        return uv, code, ext.max(axis=1)
+        ext = self._ext  # (q, 2, 8, 2): uv - c, then c - uv
+        np.subtract(uv, self.c16, out=ext[:, 0])
+        np.subtract(self.c16, uv, out=ext[:, 1])
+        return uv, code, ext.max(axis=2).reshape(-1, 4)
 
     def _guard_clip(self, uv16: np.ndarray) -> np.ndarray | None:
         """A convex polygon (in 1/ONE pixels) reaching far outside the image, cut to a guard band around it
@@ -206,13 +208,15 @@ class PerspectiveCamera:
         return _to_draw(inter.reshape(-1, 2))
 
     # -- rendering -------------------------------------------------------------------------------------
-    def render(self, snapshot: WorldSnapshot) -> np.ndarray:
-        """Draw the view from the robot's pose into the camera's buffer and return it (RGB, uint8).
+    def render(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
+        """Draw the view from the robot's pose into the camera's buffer (or a new array) and return it (RGB,
+        uint8).
 
         Only what may show is drawn: line pieces in front of the near plane, and quads in front of it that
         do not lie wholly beyond one side of the image (these would colour no pixel)."""
-        img = self.image
-        np.copyto(img, self.base)
+        img = self.base.copy() if new else self.image
+        if not new:
+            np.copyto(img, self.base)
         p = snapshot.robot
         M, m0 = self.world_to_camera(p.x, p.y, p.heading)
         cam = self.static @ M.T + m0
@@ -265,7 +269,9 @@ class PerspectiveCamera:
         if abs(ax - ay) < 1e-6:
             cv2.circle(img, (round(u * ONE), round(v * ONE)), round(ax * ONE), BALL, -1, cv2.LINE_8, SHIFT)
         else:  # non-square pixels: an ellipse, as a convex polygon (cv2.ellipse misdraws when clipped)
-            cv2.fillConvexPoly(img, _to_draw(_UNIT_CIRCLE * (ax, ay) + (u, v)), BALL, cv2.LINE_8, SHIFT)
+            e = _UNIT_CIRCLE * (ax * ONE, ay * ONE)
+            e += (u * ONE, v * ONE)
+            cv2.fillConvexPoly(img, _draw16(e), BALL, cv2.LINE_8, SHIFT)
 
     def frustum(self) -> tuple[float, float]:
         """(vertical fov, aspect) for drawing the frustum in 3D."""
@@ -312,6 +318,11 @@ class OmniCamera:
         self._centre = (round(self.c * ONE), round(self.c * ONE))
         self._body = round(self.body_px * ONE)
         self.image = self.base.copy()
+        # drawing coordinates, rewritten per frame; the outlines are fixed views into them
+        self._uv = np.empty((len(self.static), 2), np.int32)
+        polys = [self._uv[sl] for sl in self._slices]
+        self._goal_polys = [[p] for p in polys[:self.n_goal]]
+        self._wall_polys, self._line_polys = polys[self.n_goal:self.n_quads], polys[self.n_quads:]
 
     def pixel(self, p_robot: np.ndarray) -> np.ndarray:
         """Robot-frame points (..., 3) -> pixel coordinates (..., 2): radius k * phi, bearing from up."""
@@ -333,22 +344,25 @@ class OmniCamera:
         rz, t = self._to_robot(snapshot)
         return self.pixel(np.asarray(points, float).reshape(-1, 3) @ rz.T + t)
 
-    def render(self, snapshot: WorldSnapshot) -> np.ndarray:
-        """Draw the mirror view around the robot into the camera's buffer and return it (RGB, uint8)."""
-        img = self.image
-        np.copyto(img, self.base)
+    def render(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
+        """Draw the mirror view around the robot into the camera's buffer (or a new array) and return it (RGB,
+        uint8)."""
+        img = self.base.copy() if new else self.image
+        if not new:
+            np.copyto(img, self.base)
         rz, t = self._to_robot(snapshot)
-        uv = (self.pixel(self.static @ rz.T + t) * ONE + 0.5).astype(np.int32)  # bounded: no clipping needed
-        polys = [uv[sl] for sl in self._slices]
-        ng, nq = self.n_goal, self.n_quads
+        uv = self.pixel(self.static @ rz.T + t)
+        uv *= ONE
+        uv += 0.5
+        np.copyto(self._uv, uv, casting="unsafe")  # truncated like astype; bounded: no clipping needed
         if self.n_lines:
-            cv2.polylines(img, polys[nq:], False, LINE, 1, cv2.LINE_8, SHIFT)
-        for poly in polys[:ng]:  # goal faces overlap in the image: fill each on its own
-            cv2.fillPoly(img, [poly], self.goal_color, cv2.LINE_8, SHIFT)
+            cv2.polylines(img, self._line_polys, False, LINE, 1, cv2.LINE_8, SHIFT)
+        for poly in self._goal_polys:  # goal faces overlap in the image: fill each on its own
+            cv2.fillPoly(img, poly, self.goal_color, cv2.LINE_8, SHIFT)
         ball_in_goal = snapshot.ball is not None and snapshot.ball[0] > self.goal_line_x
         if ball_in_goal:
             self._draw_ball(img, snapshot, rz, t)
-        cv2.fillPoly(img, polys[ng:nq], WALL, cv2.LINE_8, SHIFT)
+        cv2.fillPoly(img, self._wall_polys, WALL, cv2.LINE_8, SHIFT)
         if snapshot.ball is not None and not ball_in_goal:
             self._draw_ball(img, snapshot, rz, t)
         cv2.circle(img, self._centre, self._body, BODY, -1, cv2.LINE_8, SHIFT)

@@ -33,7 +33,8 @@ class SetCameraNoise:
 
 @dataclass(frozen=True)
 class CameraView:
-    """One camera's image (a copy, RGB) and its detections by object name ('ball', 'goal')."""
+    """One camera's image (RGB, its own array: never drawn into again) and its detections by object name
+    ('ball', 'goal')."""
 
     name: str
     image: np.ndarray
@@ -100,10 +101,11 @@ class Senses:
             self._banks.clear()
         self.pixel_sigma, self.miss_prob = c.pixel_sigma, c.miss_prob
 
-    def render(self, snapshot: WorldSnapshot, camera: str) -> np.ndarray:
-        """The noisy image of one camera (the camera's own buffer, valid until its next render)."""
+    def render(self, snapshot: WorldSnapshot, camera: str, new: bool = False) -> np.ndarray:
+        """The noisy image of one camera (the camera's own buffer, valid until its next render; or, if new, an
+        array of its own)."""
         cam = self.cameras[camera]
-        img = cam.render(snapshot)
+        img = cam.render(snapshot, new)
         if self.pixel_sigma > 0.0:
             bank = self._banks.get(camera)
             if bank is None:
@@ -115,7 +117,7 @@ class Senses:
         """Render the cameras (all enabled ones by default), detect the objects, update the lost memory."""
         views = {}
         for name in (self.cameras if cameras is None else cameras):
-            img = self.render(snapshot, name)
+            img = self.render(snapshot, name, new=True)
             blobs = self.detectors[name].detect(img)
             width = self.cameras[name].width
             for obj, b in blobs.items():
@@ -127,5 +129,5 @@ class Senses:
                 else:
                     b = LOST_BLOBS[self._last_side.get(key, 0)]
                 blobs[obj] = b
-            views[name] = CameraView(name, img.copy(), blobs)
+            views[name] = CameraView(name, img, blobs)
         return Percept(snapshot.step, views)

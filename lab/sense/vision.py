@@ -55,6 +55,8 @@ class ColorDetector:
 
     def _largest(self, lo: np.ndarray, hi: np.ndarray) -> Blob:
         mask = cv2.inRange(self.hsv, lo, hi, dst=self.mask)
+        if cv2.countNonZero(mask) < self.cfg.min_area:  # no blob can be large enough (a cheap test)
+            return NOT_SEEN
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         if not contours:
             return NOT_SEEN
