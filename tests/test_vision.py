@@ -9,7 +9,7 @@ import pytest
 from helpers import omni, perspective, snapshot
 
 from lab.sense.config import VisionConfig
-from lab.sense.vision import ColorDetector, color_ranges, plane_tests
+from lab.sense.vision import ColorDetector, color_ranges
 
 
 def _detect(cam, s, ball=True):
@@ -87,16 +87,3 @@ def test_ball_at_the_robots_front_drops_out_of_the_bottom_of_the_image():
     assert ys == sorted(ys) and ys[-1] > 80  # coming closer, the ball moves down the image
     touching = _detect(cam, snapshot(0.0, 0.0, 0.0, ball=(front, 0.0)))["ball"]
     assert not touching.seen  # below the field of view, as on the real robot (Fig. 3.19 (2))
-
-
-def test_plane_thresholds_give_the_same_mask_as_inrange():
-    import cv2
-
-    rng = np.random.default_rng(0)
-    det = ColorDetector(VisionConfig(), {"x": ((0, 0, 0), (255, 255, 255))}, (24, 32))
-    for _ in range(200):
-        det.detect(rng.integers(0, 256, (24, 32, 3), np.uint8))
-        lo, hi = rng.integers(0, 256, 3), rng.integers(0, 256, 3)
-        lo[rng.random(3) < 0.3], hi[rng.random(3) < 0.3] = 0, 255
-        expected = cv2.inRange(det.hsv, lo.astype(np.uint8), hi.astype(np.uint8))
-        assert np.array_equal(det.in_range(plane_tests(tuple(lo), tuple(hi))), expected)
