@@ -39,52 +39,22 @@ NOT_SEEN = Blob(seen=False)
 LOST_BLOBS = {-1: Blob(False, lost=-1), 0: NOT_SEEN, 1: Blob(False, lost=1)}
 
 
-def plane_tests(lo: tuple[int, ...], hi: tuple[int, ...]) -> tuple[tuple[int, int, int], ...]:
-    """The one-sided thresholds (channel, threshold, cv2 type) whose AND is cv2.inRange(hsv, lo, hi): per
-    channel x >= lo as x > lo - 1 and x <= hi as not x > hi, leaving out bounds that every value meets."""
-    tests = []
-    for ch in range(3):
-        if lo[ch] > 0:
-            tests.append((ch, int(lo[ch]) - 1, cv2.THRESH_BINARY))
-        if hi[ch] < 255:
-            tests.append((ch, int(hi[ch]), cv2.THRESH_BINARY_INV))
-    return tuple(tests)
-
-
 class ColorDetector:
-    """Finds the largest blob of each named colour in an RGB image; buffers are reused across frames.
-
-    The HSV range test of each colour runs on the H, S and V planes as one-sided cv2.threshold calls ANDed
-    together: the same mask as cv2.inRange on the three-channel image, in less time."""
+    """Finds the largest blob of each named colour in an RGB image; buffers are reused across frames."""
 
     def __init__(self, cfg: VisionConfig, colors: dict[str, tuple[tuple[int, ...], tuple[int, ...]]],
                  shape: tuple[int, int]):
         self.cfg = cfg
         self.ranges = {k: (np.array(lo, np.uint8), np.array(hi, np.uint8)) for k, (lo, hi) in colors.items()}
-        self.tests = {k: plane_tests(lo, hi) for k, (lo, hi) in colors.items()}
         self.hsv = np.empty(shape + (3,), np.uint8)
-        self.planes = [np.empty(shape, np.uint8) for _ in range(3)]
         self.mask = np.empty(shape, np.uint8)
-        self._test = np.empty(shape, np.uint8)
 
     def detect(self, rgb: np.ndarray) -> dict[str, Blob]:
         cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV, dst=self.hsv)
-        cv2.split(self.hsv, self.planes)  # into the planes' buffers (a list: a tuple would not be reused)
-        return {name: self._largest(tests) for name, tests in self.tests.items()}
+        return {name: self._largest(lo, hi) for name, (lo, hi) in self.ranges.items()}
 
-    def in_range(self, tests: tuple[tuple[int, int, int], ...]) -> np.ndarray:
-        """The mask (0 / 255) of the pixels of the last image that pass all the tests (see plane_tests)."""
-        mask = self.mask
-        if not tests:
-            mask.fill(255)
-        for k, (ch, thresh, kind) in enumerate(tests):
-            cv2.threshold(self.planes[ch], thresh, 255, kind, dst=mask if k == 0 else self._test)
-            if k:
-                cv2.bitwise_and(mask, self._test, dst=mask)
-        return mask
-
-    def _largest(self, tests: tuple[tuple[int, int, int], ...]) -> Blob:
-        mask = self.in_range(tests)
+    def _largest(self, lo: np.ndarray, hi: np.ndarray) -> Blob:
+        mask = cv2.inRange(self.hsv, lo, hi, dst=self.mask)
         if cv2.countNonZero(mask) < self.cfg.min_area:  # no blob can be large enough (a cheap test)
             return NOT_SEEN
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
