@@ -41,15 +41,16 @@ _UNIT_CIRCLE = np.stack([np.cos(np.linspace(0, 2 * np.pi, 48, endpoint=False)),
                          np.sin(np.linspace(0, 2 * np.pi, 48, endpoint=False))], axis=1)
 
 
-def _to_draw(uv: np.ndarray) -> np.ndarray:
-    return np.rint(np.clip(uv, -_LIMIT, _LIMIT) * ONE).astype(np.int32)
-
-
 def _draw16(uv16: np.ndarray) -> np.ndarray:
-    """_to_draw of uv16 / ONE, for coordinates already in 1/ONE pixels (the same numbers: ONE is a power of two)."""
+    """Drawing coordinates (int32, 1/ONE pixels) of points given in 1/ONE pixels, clamped to +-_LIMIT pixels."""
     uv16 = np.minimum(uv16, _LIMIT * ONE)
     np.maximum(uv16, -_LIMIT * ONE, out=uv16)
     return np.rint(uv16, out=uv16).astype(np.int32)
+
+
+def _to_draw(uv: np.ndarray) -> np.ndarray:
+    """Drawing coordinates of points in pixels (scaling by ONE, a power of two, commutes with the clamp)."""
+    return _draw16(uv * ONE)
 
 
 def _near_clip_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
