@@ -195,10 +195,12 @@ class PerspectiveCamera:
         uv = pts[..., :2] / np.maximum(pts[..., 2:3], near)
         uv *= self.f16
         uv += self.c16
-        ext = self._ext  # (q, 2, 8, 2): uv - c, then c - uv
+        ext = self._ext  # (q, 2, 8, 2): uv - c, then c - uv; the most of each over the 8 slots, pairwise
         np.subtract(uv, self.c16, out=ext[:, 0])
         np.subtract(self.c16, uv, out=ext[:, 1])
-        return uv, code, ext.max(axis=2).reshape(-1, 4)
+        m = np.maximum(ext[:, :, :4], ext[:, :, 4:])
+        m = np.maximum(m[:, :, :2], m[:, :, 2:])
+        return uv, code, np.maximum(m[:, :, 0], m[:, :, 1]).reshape(-1, 4)
 
     def _guard_clip(self, uv16: np.ndarray) -> np.ndarray | None:
         """A convex polygon (in 1/ONE pixels) reaching far outside the image, cut to a guard band around it
@@ -231,7 +233,8 @@ class PerspectiveCamera:
             cv2.polylines(img, _draw16(uv), False, LINE, 1, cv2.LINE_8, SHIFT)
         uv, code, reach = self._polygons(cam[:nq4].reshape(-1, 4, 3))
         # quads in front of the near plane and not wholly beyond one side of the image
-        shown = np.flatnonzero((code > 0) & (reach >= self._show).all(axis=1)).tolist()
+        ok = reach >= self._show
+        shown = np.flatnonzero((code > 0) & ok[:, 0] & ok[:, 1] & ok[:, 2] & ok[:, 3]).tolist()
         polys = _draw16(uv)
         reach_l = reach.tolist()
         drawn: dict[int, np.ndarray | None] = {}
