@@ -56,7 +56,8 @@ def _to_draw(uv: np.ndarray) -> np.ndarray:
 def _near_clip_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each pattern of a quad's vertices in front of the near plane (bit i: vertex i), where each of the
     8 slots of its clipped polygon comes from (i: vertex i, 4 + i: the crossing on edge i -> i + 1), which
-    slots are genuine vertices, and which edges cross the plane (see PerspectiveCamera._polygons)."""
+    slots are genuine vertices, and which edges cross the plane (see PerspectiveCamera._polygons). A plane
+    cuts a planar convex quad's outline at most twice, so each pattern has at most one entry edge."""
     src, keep, cross = np.zeros((16, 8), np.intp), np.zeros((16, 8), bool), np.zeros((16, 4), bool)
     for code in range(16):
         ina = [bool(code >> i & 1) for i in range(4)]
