@@ -154,3 +154,47 @@ def test_bottom_module_changes_reach_the_layer_above():
     ev = h.layers[0].delete(0)  # the goal of the only layer-1 module
     out = h._changed(ev)
     assert [getattr(e, "kind", e) for e in out] == ["deleted", "deleted"] and up.n_modules == 0
+
+
+def test_a_higher_module_does_not_activate_the_module_of_the_region_the_robot_is_in():
+    """Its behavior activation (eq. 4.2) names the dominant lower module: it activates the next largest,
+    or its own goal module if a* names no other."""
+    h = stub_hierarchy()
+    up = h.layers[1]
+    up.Q[0, 2] = [0.0, 0.3, 0.5]  # in the region of bottom module 2, a* says "stay in module 2's region"
+    up.refresh()
+    g = np.array([0.1, 0.3, 0.9])
+    j, a_star = TaskStrategy.command(up, 0, Contribution.one(2), g)
+    assert np.argmax(a_star) == 2 and j == 0  # only 2 in a*: the module's own goal, bottom module 0
+    p = Contribution(np.array([1, 2]), np.array([0.4, 0.6]))
+    up.Q[0, 1] = [0.0, 0.0, 0.0]
+    up.Q[0, 1, 1] = 0.7
+    j, a_star = TaskStrategy.command(up, 0, p, g)
+    np.testing.assert_allclose(a_star, [0.0, 0.4, 0.6])
+    assert j == 1
+
+
+def test_task_modules_in_every_layer_and_the_strategy_starts_from_them():
+    """5.5.1: the target is given to one module per layer; layers stacked later get one too."""
+    h = Hierarchy(6, 2, P)
+    for g in (0, 3):
+        h.layers[0].add(g)
+    h.restack()
+    assert len(h.layers) == 2
+    events = h.assign_task(Contribution(np.array([4, 5]), np.array([0.7, 0.3])))
+    bottom, up = h.layers
+    tb, tu = h.task_modules()
+    assert bottom.goals[bottom.module_index(tb)] == 4 and bottom.fixed.sum() == 1
+    assert up.goal_keys[up.module_index(tu)] == tb and up.fixed.sum() == 1
+    assert any(getattr(e, "kind", None) == "added" for e in events)
+    for key in up.state_keys[:2]:  # a second layer-1 module, then a layer on layer 1
+        if not (up.goal_keys == key).any():
+            up.add(int(np.searchsorted(up.state_keys, key)))
+    h.restack()
+    assert len(h.layers) == 3 and h.task_modules()[2] is not None
+    assert h.layers[2].goal_keys[h.layers[2].module_index(h.task_modules()[2])] == tu
+    s = TaskStrategy(P.handle_threshold)
+    t = Contribution(np.array([4, 5]), np.array([0.7, 0.3]))
+    assert bottom.ids[s.nearest(bottom, t)] == tb
+    h.release_task()
+    assert h.task_modules() == [None, None, None] and h.task is None

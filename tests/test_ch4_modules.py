@@ -165,3 +165,33 @@ def test_layer_state_round_trip():
     np.testing.assert_array_equal(back.Q, layer.Q)
     assert back.ids.tolist() == layer.ids.tolist() and back.goals.tolist() == layer.goals.tolist()
     np.testing.assert_allclose(back.activations(at(3.3)), layer.activations(at(3.3)))
+
+
+def test_a_task_module_is_never_moved_or_deleted_by_the_self_distribution():
+    """5.5.1: a module given a task stays at it; released, it is an ordinary module again."""
+    layer = chain_layer([0, 1, 2], profile=0.9, delete_above=0.8)
+    mid, ev = layer.assign(1)  # an existing module with that goal becomes the task module
+    assert ev is None and mid == layer.ids[1] and layer.fixed.tolist() == [False, True, False]
+    assert layer.distribute(Contribution.one(1)) is None  # would be deleted (others high), but not a task module
+    assert layer.distribute(at(1.4)) is None  # nor moved
+    layer.release()
+    assert layer.distribute(Contribution.one(1)).kind == "deleted"
+
+
+def test_a_task_module_is_added_where_none_has_the_goal_even_on_an_unexperienced_state():
+    layer = chain_layer([0, 4], profile=0.5, min_visits=5)
+    mid, ev = layer.assign(8)
+    assert ev.kind == "added" and ev.goal == 8 and layer.fixed[-1] and layer.ids[-1] == mid
+    st = layer.state()
+    back = Layer.from_state(st, layer.p)
+    assert back.fixed.tolist() == layer.fixed.tolist()
+
+
+def test_the_policy_leaves_out_the_modules_own_goal_state():
+    """Approaching its goal a module follows the greedy actions of the other states of the situation."""
+    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0))
+    layer.add(4)
+    layer.Q[0, 3] = [0.0, 0.5]  # at state 3: action 1 (towards 4)
+    layer.Q[0, 4] = [0.6, 0.0]  # at the goal itself: action 0 (how to come back after leaving)
+    np.testing.assert_allclose(layer.policy(0, at(3.6)), [0.0, 1.0])  # eq. 4.2 would give [0.6, 0.4]
+    np.testing.assert_allclose(layer.policy(0, Contribution.one(4)), [1.0, 0.0])  # all at the goal

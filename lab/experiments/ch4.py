@@ -50,6 +50,8 @@ class ReachConfig:
     target_y: float = param(0.0, "Robot y of the target (m).", lo=-10.0, hi=10.0)
     target_heading_deg: float = param(0.0, "Robot heading of the target (deg; 0 looks at the goal).",
                                       lo=-180.0, hi=180.0)
+    target_first: bool = param(True, "Read the target situation before the exploration and give it to task "
+                               "modules (5.5.1) that learn from the whole exploration; false: only at its end.")
     showcase: int = param(0, "Which start's activations are written as Figs. 4.10 and 4.11.", lo=0)
     log_every: int = param(1000, "Steps between rows of metrics.csv during the exploration.", lo=1)
 
@@ -112,6 +114,10 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     agent = make_agent(scenario, agent_rng)
     # -- phase 1: random exploration, learning and self-organisation ---------------------------------------
     t0 = time.perf_counter()
+    if cfg.target_first:
+        step = sim.reset(robot=_target_pose(cfg))
+        agent.begin_trial(step)
+        agent.prepare_task(agent.obs)
     step = sim.reset()
     agent.begin_trial(step)
     rows, checkpoints = [], {}
@@ -167,9 +173,13 @@ def _scalars(agent: Ch4Agent) -> dict:
     return out
 
 
+def _target_pose(cfg: ReachConfig) -> Pose:
+    return Pose(cfg.target_x, cfg.target_y, math.radians(cfg.target_heading_deg))
+
+
 def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext) -> dict:
     cfg: ReachConfig = scenario.reach
-    step = sim.reset(robot=Pose(cfg.target_x, cfg.target_y, math.radians(cfg.target_heading_deg)))
+    step = sim.reset(robot=_target_pose(cfg))
     agent.begin_trial(step)
     agent.handle(SetTarget(from_current=True))
     sim.is_reached = agent.is_reached

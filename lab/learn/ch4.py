@@ -137,6 +137,8 @@ class Ch4Config:
                          "('module', as 4.3.2 reads: 'reached the target position using this module').",
                          choices=("state", "module"))
     learn_in_task: bool = param(False, "Keep learning (and distributing) while pursuing a target.")
+    task_modules: bool = param(True, "Give a target to a task module in every layer (5.5.1), which the "
+                               "self-distribution never moves or deletes.")
 
     def check(self) -> str:
         bad = [c for c in self.cameras if c not in ("perspective", "omni")]
@@ -179,7 +181,7 @@ class Ch4Agent:
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
-        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.reached_activation)
+        self.strategy = TaskStrategy(cfg.handle_threshold)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
@@ -277,10 +279,21 @@ class Ch4Agent:
         return f"{p.camera} ({x:.2f}, {y:.2f})" if np.isfinite(x) else f"{p.camera} lost {'LR'[int(i) % 2]}"
 
     # -- the task (4.2.6) ------------------------------------------------------------------------------------
+    def prepare_task(self, obs: dict[str, Centroid]) -> None:
+        """Assign the target situation to task modules (5.5.1) without pursuing it yet: they learn from the
+        experience that follows (the experiment reads its target before the exploration)."""
+        t = self.space.contribution(obs)
+        if t is None:
+            raise UserError("target: the object is not seen in any camera of the bottom space")
+        if self.cfg.task_modules:
+            for e in self.h.assign_task(t):
+                self.events.append(f"step {self.step_count}: {self.describe(e)}")
+
     def set_target(self, obs: dict[str, Centroid]) -> None:
         t = self.space.contribution(obs)
         if t is None:
             raise UserError("target: the object is not seen in any camera of the bottom space")
+        self.prepare_task(obs)
         self.target_obs = dict(obs)
         self.strategy.target = t
         self.events.append(f"step {self.step_count}: target set at "
@@ -319,6 +332,7 @@ class Ch4Agent:
             self.epsilon = float(e)
             return True
         if isinstance(command, ClearTarget):
+            self.h.release_task()
             self.strategy.target = None
             self.target_obs = None
             self.events.append(f"step {self.step_count}: target cleared")

@@ -160,6 +160,7 @@ class Hierarchy:
         self.prev: Contribution | None = None
         self.seg: BottomSegment | None = None
         self.steps = 0  # learning steps so far
+        self.task: int | None = None  # the bottom representative state given as the task's target, if any
 
     # -- one step --------------------------------------------------------------------------------------
     def begin(self) -> None:
@@ -250,6 +251,50 @@ class Hierarchy:
             self.clocks[k + 1].forget(ev.module)
         return out
 
+    # -- task modules (5.5.1) -----------------------------------------------------------------------------
+    def assign_task(self, target: Contribution) -> list[ModuleEvent | str]:
+        """Give the task of reaching ``target`` to one module of every layer (5.5.1: "We assign tasks ... to
+        several modules for stability"): at the bottom, the module whose goal is the target's nearest
+        representative state; at layer k+1 the module whose goal is layer k's task module. Layers stacked
+        later get theirs when they are added. The task modules learn like the others; the self-distribution
+        never moves or deletes them. Assigning a new task releases the old task modules."""
+        self.release_task()
+        self.task = _nearest(target)
+        return self._assign_from(0)
+
+    def release_task(self) -> None:
+        """No task any more: the task modules become ordinary modules (4.2.4 may move or delete them)."""
+        self.task = None
+        for layer in self.layers:
+            layer.release()
+
+    def task_modules(self) -> list[int | None]:
+        """The id of the task module in each layer (None where a layer has none)."""
+        out: list[int | None] = []
+        for layer in self.layers:
+            hit = np.flatnonzero(layer.fixed)
+            out.append(int(layer.ids[hit[0]]) if hit.size else None)
+        return out
+
+    def _assign_from(self, k0: int) -> list[ModuleEvent | str]:
+        events: list[ModuleEvent | str] = []
+        if self.task is None:
+            return events
+        for k in range(k0, len(self.layers)):
+            layer = self.layers[k]
+            if k == 0:
+                goal = self.task
+            else:
+                below = self.task_modules()[k - 1]
+                if below is None:
+                    break
+                goal = int(np.searchsorted(layer.state_keys, below))
+            mid, ev = layer.assign(goal)
+            if ev is not None:
+                events += self._changed(ev)
+            events.append(f"layer {k}: module {mid} is the task module")
+        return events
+
     # -- stacking (4.2.5) --------------------------------------------------------------------------------
     def restack(self) -> list[ModuleEvent | str]:
         """Remove layers above a layer with at most one module; add a layer if the top has more than one."""
@@ -281,6 +326,7 @@ class Hierarchy:
         clock.record.clear()
         self.clocks.append(Clock(self.p.record))
         events: list[ModuleEvent | str] = [f"layer {k} added on {lower.n_modules} modules of layer {k - 1}"]
+        events += self._assign_from(k)
         for tr in record:
             events += self._learn_higher(k, tr, True)
         return events
@@ -293,7 +339,8 @@ class Hierarchy:
         return {"layers": [layer.state() for layer in self.layers],
                 "clocks": [{"seg": c.seg.state() if c.seg else None,
                             "record": [tuple(np.array(x) for x in t) for t in c.record]} for c in self.clocks[1:]],
-                "prev": contrib(self.prev), "seg": self.seg.state() if self.seg else None, "steps": self.steps}
+                "prev": contrib(self.prev), "seg": self.seg.state() if self.seg else None, "steps": self.steps,
+                "task": self.task}
 
     def restore(self, st: dict[str, Any]) -> None:
         self.layers = [Layer.from_state(ls, self.p.bottom if i == 0 else self.p.higher)
@@ -310,6 +357,7 @@ class Hierarchy:
             self.clocks.append(c)
         self.prev = None if st["prev"] is None else Contribution(np.array(st["prev"][0]), np.array(st["prev"][1]))
         self.steps = int(st["steps"])
+        self.task = st.get("task")
         sg = st["seg"]
         self.seg = None if sg is None else BottomSegment(
             Contribution(np.array(sg["start"][0]), np.array(sg["start"][1])),
@@ -348,36 +396,41 @@ class TaskStrategy:
     representative state of that module -- and the search repeats there. Our reading of "its Q": the
     normalised Q, i.e. its goal state activation g at the current situation, so one threshold serves every
     layer. If no layer can handle the situation the top layer's nearest module is activated anyway. One
-    module per layer is active. An active higher module sends its behavior activation to one lower module and
-    keeps it until its layer's action ends (see :class:`Clock`). Which one is our choice: eq. 4.2 alone
-    (the largest weight of a*) often names a lower module that cannot handle the current situation, which
-    then follows a policy it has no values for, or one already at its goal, which does nothing. So each lower
-    module j not yet at its goal (g below the reached activation) is scored by the higher module's Q for
-    activating it (eq. 4.1 with a = e(j)) times j's own goal state activation now -- its ability to get there
-    -- and the best is activated; if no score is positive, the largest weight of a* (eq. 4.2). The search is
-    redone every step, so control returns down as soon as a lower module can handle the situation.
+    module per layer is active. An active higher module sends its behavior activation a* (eq. 4.2 over its
+    representative actions, the lower modules) down and activates one lower module, which keeps it until the
+    higher layer's action ends (see :class:`Clock`): the largest component of a* other than the dominant
+    lower module (see :meth:`command`). Our choice, from measurements: the first round scored each lower
+    module by the higher Q times the lower module's own activation, which mostly picked the module of the
+    region the robot was already in (its activation is the highest) -- a "stay here" that never ends; the
+    robots drove a limit cycle or backed towards the goal, and 0 of 50 starts reached the target. The
+    search is redone every step, so control returns down as soon as a lower module can handle the situation.
     """
 
-    def __init__(self, threshold: float, reached: float = 0.9):
+    def __init__(self, threshold: float):
         self.threshold = threshold
-        self.reached = reached
         self.target: Contribution | None = None
         self.last: Decision | None = None
 
-
     @staticmethod
     def nearest(layer: Layer, t: Contribution) -> int:
+        """The module whose goal is nearest the target: a task module at the target's nearest state (5.5.1),
+        else the largest contribution of its goal in the target, then the highest activation there."""
         at_goal = t.dense(layer.n_states)[layer.goals]
-        return int(np.lexsort((-layer.activations(t), -at_goal))[0])
+        task = (layer.fixed & (layer.goals == _nearest(t))).astype(int)
+        return int(np.lexsort((-layer.activations(t), -at_goal, -task))[0])
 
-    def command(self, layer: Layer, m: int, p: Contribution, g_lower: np.ndarray, a_star: np.ndarray) -> int:
-        """The lower module that module m of a higher layer activates (see the class docstring)."""
-        if g_lower.size == layer.n_actions:
-            q = p.w @ layer.Q[m][p.idx]  # Q(p, e(j)) of eq. 4.1 for every lower module j
-            score = np.where(g_lower < self.reached, q * g_lower, 0.0)
-            if score.max() > 0:
-                return int(np.argmax(score))
-        return int(np.argmax(a_star))
+    @staticmethod
+    def command(layer: Layer, m: int, p: Contribution, g_lower: np.ndarray) -> tuple[int, np.ndarray]:
+        """Module m of a higher layer at its state p: its behavior activation a* of the lower modules
+        (eq. 4.2) and the one lower module it activates -- the largest component of a* other than the
+        dominant lower module (the region the robot is in: activating it is no "motion to a close region",
+        Fig. 5.2), or m's own goal module if a* names no other."""
+        a_star = layer.policy(m, p)
+        pick = a_star.copy()
+        if g_lower.size == layer.n_actions and g_lower.size:
+            pick[int(np.argmax(g_lower))] = 0.0
+        j = int(np.argmax(pick)) if pick.max() > 0 else int(layer.goals[m])
+        return j, a_star
 
     def decide(self, h: Hierarchy) -> Decision:
         L = len(h.layers)
@@ -413,14 +466,14 @@ class TaskStrategy:
                 p = h.state[k]
                 if p is None or lower.n_modules == 0:
                     break
-                a_star = layer.policy(m, p)
+                choice, a_star = self.command(layer, m, p, h.g[k - 1])
                 seg = h.clocks[k].seg
                 j = None
                 if seg is not None and seg.command is not None and seg.commander == int(layer.ids[m]):
-                    hit = np.flatnonzero(lower.ids == seg.command)
+                    hit = np.flatnonzero(lower.ids == seg.command)  # the running higher action goes on
                     j = int(hit[0]) if hit.size else None
                 if j is None:
-                    j = self.command(layer, m, p, h.g[k - 1], a_star)
+                    j = choice
                     if seg is not None:
                         seg.command, seg.commander = int(lower.ids[j]), int(layer.ids[m])
                 behavior[k - 1] = a_star

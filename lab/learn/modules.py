@@ -137,6 +137,7 @@ class Layer:
         self.goal_keys = np.zeros(0, dtype=np.int64)
         self.goals = np.zeros(0, dtype=np.int64)  # goal state indices (derived from goal_keys)
         self.ids = np.zeros(0, dtype=np.int64)
+        self.fixed = np.zeros(0, dtype=bool)  # task modules (5.5.1): never moved or deleted by 4.2.4
         self.next_id = 0
         self.buffer = Replay(params.replay, params.replay_width, 1 if index else 4)
         self.visits = np.zeros(S, dtype=np.int64)  # how often each state was the nearest one of a situation
@@ -216,7 +217,16 @@ class Layer:
         return g
 
     def policy(self, m: int, s: Contribution) -> np.ndarray:
-        """Module m's optimal action contribution at s (eq. 4.2) -> (A,)."""
+        """Module m's optimal action contribution at s (eq. 4.2) -> (A,), with its own goal state left out
+        of the sum over representative states (renormalised) unless s is all at the goal.
+
+        Our choice: the task of a module ends at its goal (the transition there is terminal), so the greedy
+        action *at* the goal state says how to come back after leaving it, not how to arrive. Mixed in while
+        approaching, it stalls the robot where the goal's weight balances the others' (we measured robots
+        parked on the boundary of the target's cell, a forward and a reverse action cancelling)."""
+        keep = s.idx != self.goals[m]
+        if keep.any() and not keep.all():
+            s = Contribution(s.idx[keep], s.w[keep] / s.w[keep].sum())
         return cq.optimal_action(self.Q[m:m + 1], s)[0]
 
     def q_at(self, m: int, s: Contribution) -> float:
@@ -264,6 +274,8 @@ class Layer:
             if vno.max() < p.add_below and M < p.max_modules and known[nearest]:
                 return self.add(int(nb[nearest]))
             return None
+        if self.fixed[query]:
+            return None  # a task module stays where its task is (5.5.1)
         if vno.min() > p.delete_above:
             return self.delete(query)
         here = int(np.flatnonzero(nb == self.goals[query])[0])
@@ -273,8 +285,9 @@ class Layer:
             return self.move(query, int(nb[lowest]))
         return None
 
-    def add(self, goal: int) -> ModuleEvent:
-        """A new module with its goal at representative state index `goal` (trained on the replay)."""
+    def add(self, goal: int, fixed: bool = False) -> ModuleEvent:
+        """A new module with its goal at representative state index `goal` (trained on the replay); a
+        ``fixed`` one is a task module (see :meth:`assign`)."""
         S, A = self.n_states, self.n_actions
         self.Q = np.concatenate([self.Q, np.zeros((1, S, A))])
         self.V = np.concatenate([self.V, np.zeros((1, S))])
@@ -282,6 +295,7 @@ class Layer:
         self.goals = np.append(self.goals, goal)
         mid = self.next_id
         self.ids = np.append(self.ids, mid)
+        self.fixed = np.append(self.fixed, fixed)
         self.next_id += 1
         self.replay_module(self.n_modules - 1)
         return ModuleEvent("added", self.index, mid, int(self.state_keys[goal]))
@@ -304,7 +318,25 @@ class Layer:
         self.goal_keys = np.delete(self.goal_keys, m)
         self.goals = np.delete(self.goals, m)
         self.ids = np.delete(self.ids, m)
+        self.fixed = np.delete(self.fixed, m)
         return ev
+
+    def assign(self, goal: int) -> tuple[int, ModuleEvent | None]:
+        """Make a task module with its goal at representative state index `goal` (5.5.1: "We assign tasks
+        ... to several modules for stability of assignment system of other modules"): an existing module
+        with that goal becomes the task module, else one is added (trained on the replay). A task module
+        learns like every other module, but the self-distribution (4.2.4) never moves or deletes it.
+        Returns its id and the event of adding it (None if it existed)."""
+        hit = np.flatnonzero(self.goals == goal)
+        if hit.size:
+            self.fixed[hit[0]] = True
+            return int(self.ids[hit[0]]), None
+        ev = self.add(goal, fixed=True)
+        return ev.module, ev
+
+    def release(self) -> None:
+        """The task is over: task modules become ordinary modules again."""
+        self.fixed[:] = False
 
     def replay_module(self, m: int) -> None:
         """Train module m alone, from scratch, on the remembered recent transitions.
@@ -379,6 +411,7 @@ class Layer:
     def state(self) -> dict[str, Any]:
         return {"index": self.index, "state_keys": self.state_keys.copy(), "action_keys": self.action_keys.copy(),
                 "Q": self.Q.copy(), "goal_keys": self.goal_keys.copy(), "ids": self.ids.copy(),
+                "fixed": self.fixed.copy(),
                 "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state(),
                 "visits": self.visits.copy()}
 
@@ -390,6 +423,7 @@ class Layer:
         layer.goal_keys = np.array(st["goal_keys"], dtype=np.int64)
         layer.goals = np.searchsorted(layer.state_keys, layer.goal_keys).astype(np.int64)
         layer.ids = np.array(st["ids"], dtype=np.int64)
+        layer.fixed = np.array(st.get("fixed", np.zeros(len(layer.ids))), dtype=bool)
         layer.refresh()
         layer.next_id = int(st["next_id"])
         layer.n_updates = int(st["n_updates"])
