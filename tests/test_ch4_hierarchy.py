@@ -198,3 +198,39 @@ def test_task_modules_in_every_layer_and_the_strategy_starts_from_them():
     assert bottom.ids[s.nearest(bottom, t)] == tb
     h.release_task()
     assert h.task_modules() == [None, None, None] and h.task is None
+
+
+def test_a_stalled_bottom_module_is_unable_until_the_region_changes():
+    """stall_steps: the active bottom module's g does not rise for that many steps (a wall the state
+    cannot see) -> the strategy escalates past it; entering another module's region makes it able again."""
+    h = stub_hierarchy()
+    s = TaskStrategy(P.handle_threshold, stall=3)
+    s.target = Contribution.one(0)
+    situate(h, 1)  # bottom module 0 can handle it (g = 0.5), but g never rises
+    for _ in range(4):
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, True)]
+    d = s.decide(h)
+    assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)] and d.active[1] == 0
+    assert s.unable == {0: {0}}
+    situate(h, 4)  # another region (bottom module 2's): everything may be able again
+    s.decide(h)
+    assert s.unable == {}
+    situate(h, 1)
+    d = s.decide(h)
+    assert [(e.layer, e.activated) for e in d.chain] == [(0, True)] and d.active[0] == 0
+    s.reset()
+    assert s.unable == {} and s._watch is None
+
+
+def test_a_higher_module_does_not_command_an_unable_lower_module():
+    h = stub_hierarchy()
+    up = h.layers[1]
+    g = np.array([0.1, 0.3, 0.9])
+    p = Contribution(np.array([1, 2]), np.array([0.4, 0.6]))
+    up.Q[0, 1] = [0.0, 0.7, 0.0]
+    up.Q[0, 2] = [0.5, 0.6, 0.0]
+    j, _ = TaskStrategy.command(up, 0, p, g)
+    assert j == 1
+    j, _ = TaskStrategy.command(up, 0, p, g, np.array([False, True, False]))
+    assert j == 0

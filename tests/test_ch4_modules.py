@@ -76,6 +76,13 @@ def test_goals_only_go_to_experienced_states():
     assert layer.distribute(Contribution.one(8)).kind == "added"
 
 
+def test_a_new_module_may_need_fewer_visits_than_a_moved_one():
+    layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3, min_visits=3, add_min_visits=1)
+    assert layer.distribute(Contribution.one(8)) is None  # never the nearest state
+    layer.learn(Contribution.one(7), Contribution.one(1), Contribution.one(8))
+    assert layer.distribute(Contribution.one(8)).kind == "added"
+
+
 def test_no_neighbour_no_change():
     layer = chain_layer([0, 4], profile=0.4)
     assert layer.distribute(at(2.5)) is None  # contributions 0.5 / 0.5 do not exceed T = 0.6

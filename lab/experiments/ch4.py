@@ -159,7 +159,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
               for layer in agent.h.layers]
     return {"modules_per_layer": modules, "steps": steps, "thesis_modules_per_layer": [40, 15, 4, 1],
             "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
-                                            "readings", "target_state", "target_module_goal")},
+                                            "readings", "target_state", "target_module_goal", "end_pose")},
             "coverage": cover, "coverage_experienced": cover_experienced, "layers": layers, "events": counts,
             "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2)}
 
@@ -175,6 +175,20 @@ def _scalars(agent: Ch4Agent) -> dict:
 
 def _target_pose(cfg: ReachConfig) -> Pose:
     return Pose(cfg.target_x, cfg.target_y, math.radians(cfg.target_heading_deg))
+
+
+def _end_pose(cfg: ReachConfig, reached: list[dict]) -> dict | None:
+    """Where the robots stood when they reached the target situation (a check that "reached" means in front
+    of the goal looking at it): distance from the target position (m) and heading error (deg), median and
+    largest, and the largest distance from the field's centre line (m; the posts are at +-goal_width / 2)."""
+    if not reached:
+        return None
+    d = np.array([math.hypot(r["end_x"] - cfg.target_x, r["end_y"] - cfg.target_y) for r in reached])
+    h = np.array([abs((r["end_heading_deg"] - cfg.target_heading_deg + 180.0) % 360.0 - 180.0) for r in reached])
+    y = np.array([abs(r["end_y"]) for r in reached])
+    return {"distance_m_median": round(float(np.median(d)), 3), "distance_m_max": round(float(d.max()), 3),
+            "end_abs_y_max": round(float(y.max()), 3),
+            "heading_err_deg_median": round(float(np.median(h)), 1), "heading_err_deg_max": round(float(h.max()), 1)}
 
 
 def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext) -> dict:
@@ -204,9 +218,11 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
                 if ctx.recorder is not None:
                     ctx.record(step, n + 1, _scalars(agent))
             ok = agent.is_reached(step.percept)
+            end = step.snapshot.robot
             results.append({"start": n, "x": pose.x, "y": pose.y, "heading_deg": math.degrees(pose.heading),
                             "reached": int(ok), "steps": k, "state_reached_at": first["state"],
-                            "module_goal_reached_at": first["module"]})
+                            "module_goal_reached_at": first["module"], "end_x": round(end.x, 4),
+                            "end_y": round(end.y, 4), "end_heading_deg": round(math.degrees(end.heading), 2)})
             ctx.event(f"reach start {n}: {'reached' if ok else 'not reached'} after {k} steps")
             paths.append((np.array(path), ok))
             if n == cfg.showcase:
@@ -222,6 +238,7 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
                          "median_steps": float(np.median(hits)) if hits else None}
     states = agent.target_states()
     return {"success_rate": len(ok_steps) / n if n else None,
+            "end_pose": _end_pose(cfg, [r for r in results if r["reached"]]),
             "median_steps": float(np.median(ok_steps)) if ok_steps else None, "starts": n,
             "reached": len(ok_steps), "criterion": agent.cfg.reached, "readings": readings,
             "target_state": agent.describe_state(0, states["state"]),

@@ -111,6 +111,8 @@ class Ch4Config:
     min_visits: int = param(20, "A goal state (new or moved) must have been the nearest representative state "
                             "of this many situations.", lo=0, hi=1000000)
     min_visits_higher: int = param(5, "The same at higher layers.", lo=0, hi=1000000)
+    min_visits_add: int = param(20, "A new module's goal state must have been the nearest representative state "
+                                "of this many situations (bottom; 1: any state the robot is at).", lo=0, hi=1000000)
     replay: int = param(2000, "Recent transitions a module just added is trained on (0: none).", lo=0,
                         hi=100000)
     replay_sweeps: int = param(30, "Most batch sweeps of eq. 4.4 over those transitions (they stop earlier "
@@ -131,6 +133,10 @@ class Ch4Config:
     record: int = param(5000, "Transitions of the top layer kept to grow a new layer on.", lo=1, hi=1000000)
     handle_threshold: float = param(0.3, "4.2.6: a module can handle the situation if its goal state "
                                     "activation there exceeds this.", lo=0.0, hi=1.0)
+    stall_steps: int = param(0, "While pursuing a target: steps without a rise of the active bottom module's "
+                             "goal state activation after which it counts as unable until the robot's region "
+                             "changes (the strategy escalates or commands another module; 0: never).", lo=0,
+                             hi=100000)
     epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
     reached: str = param("state", "When a target counts as reached: the situation's nearest representative state "
                          "is the target's ('state'), or the goal of the bottom module nearest the target "
@@ -153,10 +159,11 @@ class Ch4Config:
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
         bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
-                             delete_above=self.delete_above, min_visits=self.min_visits, **common)
+                             delete_above=self.delete_above, min_visits=self.min_visits,
+                             add_min_visits=self.min_visits_add, **common)
         higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,
                              add_below=self.add_below_higher, delete_above=self.delete_above_higher,
-                             min_visits=self.min_visits_higher, **common)
+                             min_visits=self.min_visits_higher, add_min_visits=self.min_visits_higher, **common)
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
                                hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
@@ -181,7 +188,7 @@ class Ch4Agent:
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
-        self.strategy = TaskStrategy(cfg.handle_threshold)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
@@ -204,6 +211,7 @@ class Ch4Agent:
 
     def begin_trial(self, step: Step) -> None:
         self.h.begin()
+        self.strategy.reset()
         self.walk.begin_trial()
         self.obs = self.observe(step.percept)
         self.last_action = None

@@ -402,14 +402,63 @@ class TaskStrategy:
     lower module (see :meth:`command`). Our choice, from measurements: the first round scored each lower
     module by the higher Q times the lower module's own activation, which mostly picked the module of the
     region the robot was already in (its activation is the highest) -- a "stay here" that never ends; the
-    robots drove a limit cycle or backed towards the goal, and 0 of 50 starts reached the target. The
-    search is redone every step, so control returns down as soon as a lower module can handle the situation.
+    robots drove a limit cycle or backed towards the goal, and 0 of 50 starts reached the target. Measured
+    on seed 0 after 240,000 steps against the largest component of a* (50 of 50 reached): the largest
+    component among lower modules with g >= 0.3 (28 of 50); Q times g, or Q, or Q times g among lower modules
+    with g >= 0.3, always leaving out the dominant one (0 of 50 each). The search is redone every step, so
+    control returns down as soon as a lower module can handle the situation. A stall rule (``stall``, see
+    :meth:`_watch_progress`) marks a bottom module that makes no progress as unable.
     """
 
-    def __init__(self, threshold: float):
+    def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01):
         self.threshold = threshold
+        self.stall = stall  # steps without progress after which the active bottom module is unable (0: never)
+        self.progress = progress  # the rise of its goal state activation that counts as progress
         self.target: Contribution | None = None
         self.last: Decision | None = None
+        self.unable: dict[int, set[int]] = {}  # layer -> ids of modules found unable in the current region
+        self._region: int | None = None  # id of the dominant bottom module
+        self._watch: tuple[int, float, int] | None = None  # (active bottom module id, best g, steps since)
+
+    def reset(self) -> None:
+        """A new start: nothing is known to be unable."""
+        self.unable = {}
+        self._region = None
+        self._watch = None
+
+    def _region_changed(self, h: Hierarchy) -> None:
+        """The robot entered the region of another bottom module: every module may be able again."""
+        g = h.g[0]
+        bottom = h.layers[0]
+        region = int(bottom.ids[int(np.argmax(g))]) if g.size and g.size == bottom.n_modules else None
+        if region != self._region:
+            self._region = region
+            self.unable = {}
+            self._watch = None
+
+    def _watch_progress(self, h: Hierarchy, mid: int, g: float) -> None:
+        """A stall (our choice; the thesis's strategy has none): the active bottom module's goal state
+        activation has not risen by ``progress`` for ``stall`` steps -- the robot is pushing against a wall
+        (the state cannot see it) or its policy cycles. That module is unable until the robot's region
+        changes: if it was the target's module the search escalates; if a higher module commanded it, that
+        module commands another one, and its running higher action ends."""
+        if self.stall <= 0:
+            return
+        w = self._watch
+        if w is None or w[0] != mid:
+            self._watch = (mid, g, 0)
+            return
+        if g > w[1] + self.progress:
+            self._watch = (mid, g, 0)
+            return
+        if w[2] + 1 < self.stall:
+            self._watch = (mid, w[1], w[2] + 1)
+            return
+        self.unable.setdefault(0, set()).add(mid)
+        self._watch = None
+        for c in h.clocks[1:2]:
+            if c is not None and c.seg is not None and c.seg.command == mid:
+                c.seg.command = None
 
     @staticmethod
     def nearest(layer: Layer, t: Contribution) -> int:
@@ -420,20 +469,25 @@ class TaskStrategy:
         return int(np.lexsort((-layer.activations(t), -at_goal, -task))[0])
 
     @staticmethod
-    def command(layer: Layer, m: int, p: Contribution, g_lower: np.ndarray) -> tuple[int, np.ndarray]:
+    def command(layer: Layer, m: int, p: Contribution, g_lower: np.ndarray,
+                unable: np.ndarray | None = None) -> tuple[int, np.ndarray]:
         """Module m of a higher layer at its state p: its behavior activation a* of the lower modules
         (eq. 4.2) and the one lower module it activates -- the largest component of a* other than the
         dominant lower module (the region the robot is in: activating it is no "motion to a close region",
-        Fig. 5.2), or m's own goal module if a* names no other."""
+        Fig. 5.2) and other than lower modules found ``unable`` (a boolean mask, see :meth:`decide`), or
+        m's own goal module if a* names no other."""
         a_star = layer.policy(m, p)
         pick = a_star.copy()
         if g_lower.size == layer.n_actions and g_lower.size:
             pick[int(np.argmax(g_lower))] = 0.0
+            if unable is not None and unable.size == pick.size:
+                pick[unable] = 0.0
         j = int(np.argmax(pick)) if pick.max() > 0 else int(layer.goals[m])
         return j, a_star
 
     def decide(self, h: Hierarchy) -> Decision:
         L = len(h.layers)
+        self._region_changed(h)
         chain: list[Escalation] = []
         cand: list[int] = []
         t = self.target
@@ -444,7 +498,7 @@ class TaskStrategy:
                 break
             m = self.nearest(layer, t)
             q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
-            ok = q >= self.threshold
+            ok = q >= self.threshold and int(layer.ids[m]) not in self.unable.get(k, ())
             cand.append(m)
             chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok))
             if ok:
@@ -466,12 +520,13 @@ class TaskStrategy:
                 p = h.state[k]
                 if p is None or lower.n_modules == 0:
                     break
-                choice, a_star = self.command(layer, m, p, h.g[k - 1])
+                unable = np.isin(lower.ids, list(self.unable.get(k - 1, ())))
+                choice, a_star = self.command(layer, m, p, h.g[k - 1], unable)
                 seg = h.clocks[k].seg
                 j = None
                 if seg is not None and seg.command is not None and seg.commander == int(layer.ids[m]):
                     hit = np.flatnonzero(lower.ids == seg.command)  # the running higher action goes on
-                    j = int(hit[0]) if hit.size else None
+                    j = int(hit[0]) if hit.size and not unable[hit[0]] else None
                 if j is None:
                     j = choice
                     if seg is not None:
@@ -480,5 +535,6 @@ class TaskStrategy:
                 active[k - 1] = j
             if active[0] is not None and h.state[0] is not None:
                 action = h.layers[0].policy(active[0], h.state[0])
+                self._watch_progress(h, int(h.layers[0].ids[active[0]]), float(h.g[0][active[0]]))
         self.last = Decision(tuple(chain), tuple(active), tuple(behavior), action)
         return self.last

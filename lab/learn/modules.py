@@ -103,7 +103,8 @@ class LayerParams:
     add_below: float = 0.3  # step 5: "low" maximum of the others' goal state activations -> add a module
     delete_above: float = 0.8  # step 6: "high" minimum of the others' activations -> delete the module
     move_margin: float = 0.05  # step 7: move only if the others' activation there is this much lower
-    min_visits: int = 20  # a goal state must have been the nearest state of this many situations
+    min_visits: int = 20  # a moved goal state must have been the nearest state of this many situations
+    add_min_visits: int | None = None  # the same for a new module's goal state (None: min_visits)
     replay: int = 2000  # recent transitions a module just added (or moved) is trained on (0: none)
     replay_sweeps: int = 30  # most batch sweeps over them (value travels one transition per sweep)
     replay_alpha: float = 0.5  # step of a batch sweep
@@ -271,7 +272,8 @@ class Layer:
         known = self.visits[nb] >= p.min_visits
         if query is None:
             nearest = int(np.argmax(w_nb))
-            if vno.max() < p.add_below and M < p.max_modules and known[nearest]:
+            if vno.max() < p.add_below and M < p.max_modules and self.visits[nb[nearest]] >= (
+                    p.min_visits if p.add_min_visits is None else p.add_min_visits):
                 return self.add(int(nb[nearest]))
             return None
         if self.fixed[query]:
