@@ -212,7 +212,7 @@ def test_a_stalled_bottom_module_is_unable_until_the_region_changes():
         assert [(e.layer, e.activated) for e in d.chain] == [(0, True)]
     d = s.decide(h)
     assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)] and d.active[1] == 0
-    assert s.unable == {0: {0}}
+    assert s.unable == {0: {0}} and len(s.notes) == 1 and "module 0 stalled" in s.notes[0]
     situate(h, 4)  # another region (bottom module 2's): everything may be able again
     s.decide(h)
     assert s.unable == {}

@@ -236,6 +236,10 @@ class Ch4Agent:
         if pursuing:
             d = self.strategy.decide(self.h)
             self._note_escalation(d)
+            for text in self.strategy.notes:
+                self.new_events.append(text)
+                self.events.append(f"step {self.step_count}: {text}")
+            self.strategy.notes.clear()
             if d.action is not None and not (self.epsilon > 0 and self.rng.random() < self.epsilon):
                 torques = np.clip(d.action @ self.torques, -1.0, 1.0)
         if torques is None:

@@ -419,6 +419,7 @@ class TaskStrategy:
         self.unable: dict[int, set[int]] = {}  # layer -> ids of modules found unable in the current region
         self._region: int | None = None  # id of the dominant bottom module
         self._watch: tuple[int, float, int] | None = None  # (active bottom module id, best g, steps since)
+        self.notes: list[str] = []  # what the stall rule did since the caller last emptied it (for events)
 
     def reset(self) -> None:
         """A new start: nothing is known to be unable."""
@@ -456,6 +457,8 @@ class TaskStrategy:
             return
         self.unable.setdefault(0, set()).add(mid)
         self._watch = None
+        self.notes.append(f"strategy: layer 0 module {mid} stalled (g={g:.2f} for {self.stall} steps): unable "
+                          f"until the region changes")
         for c in h.clocks[1:2]:
             if c is not None and c.seg is not None and c.seg.command == mid:
                 c.seg.command = None
