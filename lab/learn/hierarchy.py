@@ -442,7 +442,7 @@ class TaskStrategy:
         activation has not risen by ``progress`` for ``stall`` steps -- the robot is pushing against a wall
         (the state cannot see it) or its policy cycles. That module is unable until the robot's region
         changes: if it was the target's module the search escalates; if a higher module commanded it, that
-        module commands another one, and its running higher action ends."""
+        module commands another one (the running higher action's command is dropped)."""
         if self.stall <= 0:
             return
         w = self._watch
