@@ -20,6 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from lab.errors import UserError
 from lab.sim import Simulation, Step
 
 
@@ -41,6 +42,17 @@ class SetTarget:
 
     centroids: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     from_current: bool = False
+
+
+def target_centroid(key: str, xy: object) -> tuple[float, float]:
+    """One centroid of a :class:`SetTarget` as (x, y) in [0, 1]^2; UserError naming the key and the value."""
+    try:
+        x, y = (float(v) for v in xy)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise UserError(f"target {key} = {xy!r}: must be a pair of numbers x, y in [0, 1]") from None
+    if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
+        raise UserError(f"target {key} = ({x:g}, {y:g}): x and y must be in [0, 1]")
+    return x, y
 
 
 @dataclass(frozen=True)

@@ -672,12 +672,7 @@ def check_agent_command(c: object, scenario: Scenario) -> None:
             if cam not in cams or obj not in objs:
                 raise UserError(f"target {key!r}: must be camera/object with camera one of "
                                 f"{', '.join(cams)} and object one of {', '.join(objs)}")
-            try:
-                x, y = (float(v) for v in xy)
-            except (TypeError, ValueError):
-                raise UserError(f"target {key} = {xy!r}: must be two numbers x, y in [0, 1]") from None
-            if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
-                raise UserError(f"target {key} = ({x:g}, {y:g}): x and y must be in [0, 1]")
+            agent_commands.target_centroid(key, xy)
 
 
 def _command_name(c: object) -> str:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from lab.agent import ClearTarget, SetExploration, SetTarget
+from lab.agent import ClearTarget, SetExploration, SetTarget, target_centroid
 from lab.config import param
 from lab.errors import UserError
 from lab.learn import snapshots as snap
@@ -361,13 +361,7 @@ class Ch4Agent:
             for k, xy in dict(command.centroids).items():
                 if k not in keys:
                     raise UserError(f"target: unknown image space {k!r}; allowed: " + ", ".join(keys))
-                try:
-                    x, y = (float(v) for v in xy)
-                except (TypeError, ValueError):
-                    raise UserError(f"target {k} = {xy!r}: must be a pair (x, y) of numbers in [0, 1]") from None
-                if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
-                    raise UserError(f"target {k} = ({x:g}, {y:g}): x and y must be in [0, 1]")
-                obs[k] = Centroid(True, x, y, 0)
+                obs[k] = Centroid(True, *target_centroid(k, xy), 0)
             if not obs:
                 raise UserError("target: give a centroid for at least one of " + ", ".join(keys))
             self.set_target(obs)
