@@ -10,7 +10,7 @@ from lab.errors import UserError
 from lab.sense.vision import Blob
 from lab.server import draw
 from lab.server.dashboard import format_target, parse_target
-from lab.server.field3d import Billboard, floor_hit, quat_yaw, yaw_quat
+from lab.server.field3d import Billboard, boxes_mesh, floor_hit, quat_yaw, segments_mesh, yaw_quat
 from lab.server.views import GenericView, view_for
 from lab.server.views.ch3 import Ch3View
 from lab.server.views.hierarchy import HierarchyView
@@ -66,6 +66,22 @@ def test_scene_geometry_helpers():
     b = Billboard("perspective", np.array([0.0, 2.0, 1.0]), 2.0, 1.0)
     t, (u, v) = b.hit(np.array([0.5, 0.0, 1.25]), np.array([0.0, 1.0, 0.0]))
     assert t == pytest.approx(2.0) and (u, v) == pytest.approx((0.75, 0.25))
+
+
+def test_field_lines_and_walls_as_single_meshes():
+    # a 2 m line along x, 0.1 m wide: a quad from x = -0.05 to 2.05 (square caps), y = +-0.05, at z = 0.003
+    v, f = segments_mesh(np.array([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]]), 0.1, 0.003)
+    assert v.shape == (4, 3) and f.shape == (2, 3)
+    assert v[:, 0].min() == pytest.approx(-0.05) and v[:, 0].max() == pytest.approx(2.05)
+    assert sorted(v[:, 1]) == pytest.approx([-0.05, -0.05, 0.05, 0.05]) and np.allclose(v[:, 2], 0.003)
+    assert set(f.ravel()) == {0, 1, 2, 3}
+    # a wall along y from (1, 0) to (1, 3), 0.5 m high, 0.04 thick: its box spans x 0.98..1.02, y 0..3, z 0..0.5
+    q = np.array([[1.0, 0.0, 0.0], [1.0, 3.0, 0.0], [1.0, 3.0, 0.5], [1.0, 0.0, 0.5]])
+    v, f = boxes_mesh([q, q + [1.0, 0.0, 0.0]], 0.04)
+    assert v.shape == (16, 3) and f.shape == (24, 3) and f.max() == 15
+    assert v[:8].min(axis=0) == pytest.approx([0.98, 0.0, 0.0]) and v[:8].max(axis=0) == pytest.approx(
+        [1.02, 3.0, 0.5])
+    assert v[8:, 0].min() == pytest.approx(1.98)
 
 
 @pytest.fixture(scope="module")

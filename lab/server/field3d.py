@@ -27,6 +27,44 @@ BODY = (55, 55, 60)
 TRAIL = np.array([255, 235, 60], float)
 BILLBOARD_W = 1.6  # m, width of a camera billboard in the scene
 MATERIAL = "toon3"  # cheaper than "standard" in software WebGL
+TRAIL_SEGMENTS = 100  # at most this many trail segments are sent (the recent path, subsampled)
+
+# One mesh per colour rather than one node per wall or line: a browser without a GPU (software WebGL) pays
+# per draw call and per line pass (world-unit lines are drawn twice, core and antialiased fringe).
+_BOX_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+_BOX_FACES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                       [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+
+
+def segments_mesh(segments: np.ndarray, width: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Flat quads (vertices (4n, 3), faces (2n, 3)) of the given width along segments (n, 2, 2+) at height z."""
+    a, b = segments[:, 0, :2], segments[:, 1, :2]
+    d = b - a
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    h = n * (width / 2)
+    ext = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None] * (width / 2)  # square caps close corners
+    quad = np.stack([a - ext - h, a - ext + h, b + ext + h, b + ext - h], axis=1)  # (n, 4, 2)
+    v = np.concatenate([quad.reshape(-1, 2), np.full((4 * len(a), 1), z)], axis=1)
+    k = 4 * np.arange(len(a))[:, None]
+    f = np.concatenate([k + [0, 2, 1], k + [0, 3, 2]], axis=0)
+    return v.astype(np.float32), f.astype(np.uint32)
+
+
+def boxes_mesh(quads: list[np.ndarray], thickness: float) -> tuple[np.ndarray, np.ndarray]:
+    """Thin boxes, one along each vertical rectangle (4, 3) of the field geometry, as one mesh."""
+    verts, faces = [], []
+    for i, q in enumerate(quads):
+        a, b = q[0], q[1]
+        d = b[:2] - a[:2]
+        length = max(float(np.hypot(*d)), 1e-3)
+        height = float(q[2, 2] - q[0, 2])
+        centre = (q[0] + q[2]) / 2
+        c, s = d / length
+        local = _BOX_CORNERS * [length, thickness, height]
+        world = local @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) + centre
+        verts.append(world)
+        faces.append(_BOX_FACES + 8 * i)
+    return np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32)
 
 
 def yaw_quat(theta: float) -> np.ndarray:
@@ -123,14 +161,17 @@ class FieldScene:
         add(sc.add_box("/field/goal_floor", dimensions=(fc.goal_depth, fc.goal_width + 2 * fc.post_width, 0.02),
                        color=FLOOR, position=(fc.length / 2 + fc.goal_depth / 2, 0.0, -0.011), material=MATERIAL))
         if len(g.line_segments):
-            pts = g.line_segments.astype(np.float32).copy()
-            pts[..., 2] = 0.003
-            add(sc.add_line_segments("/field/lines", pts, colors=(245, 245, 245), thickness=0.03))
-        for i, q in enumerate(g.wall_quads):
-            add(self._quad_box(f"/field/wall{i}", q, 0.04, WALL))
-        goal_color = GOAL_COLORS[fc.goal_color]
-        for i, q in enumerate(g.goal_quads):
-            add(self._quad_box(f"/field/goal{i}", q, 0.03, goal_color))
+            v, fa = segments_mesh(g.line_segments, 0.03, 0.003)
+            add(sc.add_mesh_simple("/field/lines", v, fa, color=(245, 245, 245), material=MATERIAL,
+                                   side="double", cast_shadow=False, receive_shadow=False))
+        if len(g.wall_quads):
+            v, fa = boxes_mesh(list(g.wall_quads), 0.04)
+            add(sc.add_mesh_simple("/field/walls", v, fa, color=WALL, material=MATERIAL, flat_shading=True,
+                                   cast_shadow=False, receive_shadow=False))
+        if len(g.goal_quads):
+            v, fa = boxes_mesh(list(g.goal_quads), 0.03)
+            add(sc.add_mesh_simple("/field/goal", v, fa, color=GOAL_COLORS[fc.goal_color], material=MATERIAL,
+                                   flat_shading=True, cast_shadow=False, receive_shadow=False))
         # the robot: a frame at its pose, body, heading marker, wheels and the two camera frusta
         self.robot = sc.add_frame("/robot", show_axes=False)
         add(self.robot)
@@ -150,16 +191,16 @@ class FieldScene:
             self.frusta["perspective"] = sc.add_camera_frustum(
                 "/robot/perspective", fov=fov, aspect=aspect, scale=0.2, color=(255, 200, 0),
                 wxyz=vtf.SO3.from_matrix(cam.R_cam.T).wxyz, position=(pc.forward, 0.0, pc.height),
-                thickness=0.008)
+                thickness=1.5, thickness_units="screen")
         oc = scenario.omni
         if oc.enabled:
             down = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns: cam x, y, z
             self.frusta["omni"] = sc.add_camera_frustum(
                 "/robot/omni", fov=math.radians(min(2 * oc.max_angle_deg, 150.0)), aspect=1.0, scale=0.15,
                 color=(0, 200, 255), wxyz=vtf.SO3.from_matrix(down).wxyz, position=(0.0, 0.0, oc.height),
-                thickness=0.006)
+                thickness=1.5, thickness_units="screen")
         self.trail = sc.add_line_segments("/field/trail", np.zeros((1, 2, 3), np.float32), colors=FLOOR,
-                                          thickness=0.025)
+                                          thickness=3.0, thickness_units="screen")
         add(self.trail)
         self.ball = None
         self.ball_gizmo = None
@@ -199,16 +240,6 @@ class FieldScene:
                              position=centre + np.array([0.0, 0.0, h / 2 + 0.12])))
         self._last_step = -1
         self._diameter = scenario.ball.diameter
-
-    def _quad_box(self, name: str, q: np.ndarray, thickness: float, color: tuple[int, int, int]):
-        """A vertical rectangle (4, 3) of the field geometry as a thin box."""
-        a, b = q[0], q[1]
-        d = b[:2] - a[:2]
-        length = float(np.hypot(*d))
-        height = float(q[2, 2] - q[0, 2])
-        centre = (q[0] + q[2]) / 2
-        return self.server.scene.add_box(name, dimensions=(max(length, 1e-3), thickness, height), color=color,
-                                         wxyz=yaw_quat(math.atan2(d[1], d[0])), position=centre, material=MATERIAL)
 
     def _drag(self, gizmo: viser.TransformControlsHandle, what: str) -> None:
         @gizmo.on_update
@@ -261,10 +292,12 @@ class FieldScene:
             if "ball" not in self.dragging:
                 self.ball_gizmo.position = (s.ball[0], s.ball[1], rad)
         if len(f.trail) >= 2:
-            pts = np.zeros((len(f.trail) - 1, 2, 3), np.float32)
-            pts[:, 0, :2], pts[:, 1, :2] = f.trail[:-1], f.trail[1:]
+            step = math.ceil((len(f.trail) - 1) / TRAIL_SEGMENTS)
+            trail = f.trail[::-1][::step][::-1]  # subsampled, keeping the newest point
+            pts = np.zeros((len(trail) - 1, 2, 3), np.float32)
+            pts[:, 0, :2], pts[:, 1, :2] = trail[:-1], trail[1:]
             pts[..., 2] = 0.006
-            a = np.linspace(0.0, 1.0, len(f.trail))  # fade from floor colour (old) to bright (new)
+            a = np.linspace(0.0, 1.0, len(trail))  # fade from floor colour (old) to bright (new)
             col = (np.array(FLOOR, float)[None] * (1 - a[:, None]) + TRAIL[None] * a[:, None]).astype(np.uint8)
             colors = np.stack([col[:-1], col[1:]], axis=1)
             self.trail.points = pts
