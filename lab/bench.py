@@ -32,6 +32,22 @@ def _median_us(fn: Callable[[int], object], repeats: int, block: int = 50) -> fl
     return float(np.median(means))
 
 
+def median_of_runs(runs: list[dict]) -> dict:
+    """One result from several runs of a benchmark: each number's median, and under ``runs`` every run's
+    numbers (a shared machine's noise is in their spread). One run is returned as it is."""
+    if len(runs) == 1:
+        return runs[0]
+    out: dict = {}
+    for k, v in runs[0].items():
+        vals = [r.get(k) for r in runs]
+        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in vals):
+            out[k] = round(float(np.median(vals)), 3)
+        else:
+            out[k] = v
+    out["runs"] = {k: [r.get(k) for r in runs] for k in runs[0] if isinstance(out.get(k), float)}
+    return out
+
+
 def bench(repeats: int = 2000, scenario: str = "random-walk", ch3_scenario: str = "pca-goal") -> dict:
     sc = load_scenario(scenario)
     sim = Simulation(sc, seed=0)

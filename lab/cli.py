@@ -79,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--repeats", type=_positive_int, default=2000, help="timed calls per component")
     b.add_argument("--serve", action="store_true", help="measure the dashboard (a browser connected)")
+    b.add_argument("--runs", type=_positive_int, default=1,
+                   help="repeat the whole measurement and report each number's median (default 1)")
 
     v = sub.add_parser("serve", help="serve the live dashboard on http://127.0.0.1:8080")
     v.add_argument("--scenario", default=None, help="the scenario to start with")
@@ -217,14 +219,23 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    import contextlib
+
+    from lab.bench import median_of_runs
+
     if args.serve:
         from lab.server.bench import bench_serve
 
-        result = bench_serve()
+        def once() -> dict:
+            return bench_serve()
     else:
         from lab.bench import bench
 
-        result = bench(repeats=args.repeats)
+        def once() -> dict:
+            return bench(repeats=args.repeats)
+    with contextlib.redirect_stdout(sys.stderr):  # viser's banner must not mix with the JSON on stdout
+        runs = [once() for _ in range(args.runs)]
+    result = median_of_runs(runs)
     if args.json:
         print(json.dumps(result))
     else:

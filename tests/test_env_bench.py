@@ -40,3 +40,21 @@ def test_bench_json_has_every_key(lab_cmd):
                 "omni_features_us", "full_loop_us", "steps_per_s_full", "steps_per_s_ch3",
                 "component_bound_steps_per_s"):
         assert key in out and out[key] > 0
+
+
+def test_bench_runs_report_medians_and_every_run(lab_cmd):
+    proc = lab_cmd("bench", "--json", "--repeats", "20", "--runs", "3")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)  # stdout holds the JSON only
+    runs = out["runs"]["steps_per_s_full"]
+    assert len(runs) == 3 and out["steps_per_s_full"] == sorted(runs)[1]
+
+
+def test_median_of_runs():
+    from lab.bench import median_of_runs
+
+    one = {"a": 1.0, "s": "x"}
+    assert median_of_runs([one]) is one
+    out = median_of_runs([{"a": 3.0, "n": 1, "s": "x"}, {"a": 1.0, "n": 5, "s": "y"}, {"a": 2.0, "n": 2, "s": "z"}])
+    assert out["a"] == 2.0 and out["n"] == 2.0 and out["s"] == "x"
+    assert out["runs"] == {"a": [3.0, 1.0, 2.0], "n": [1, 5, 2]}
