@@ -40,9 +40,8 @@ def segments_mesh(segments: np.ndarray, width: float, z: float) -> tuple[np.ndar
     """Flat quads (vertices (4n, 3), faces (2n, 3)) of the given width along segments (n, 2, 2+) at height z."""
     a, b = segments[:, 0, :2], segments[:, 1, :2]
     d = b - a
-    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-    h = n * (width / 2)
-    ext = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None] * (width / 2)  # square caps close corners
+    ext = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None] * (width / 2)  # along; square caps
+    h = np.stack([-ext[:, 1], ext[:, 0]], axis=1)  # across
     quad = np.stack([a - ext - h, a - ext + h, b + ext + h, b + ext - h], axis=1)  # (n, 4, 2)
     v = np.concatenate([quad.reshape(-1, 2), np.full((4 * len(a), 1), z)], axis=1)
     k = 4 * np.arange(len(a))[:, None]
