@@ -291,23 +291,21 @@ class Ch4Agent:
         return f"{p.camera} ({x:.2f}, {y:.2f})" if np.isfinite(x) else f"{p.camera} lost {'LR'[int(i) % 2]}"
 
     # -- the task (4.2.6) ------------------------------------------------------------------------------------
-    def prepare_task(self, obs: dict[str, Centroid]) -> None:
+    def prepare_task(self, obs: dict[str, Centroid]) -> Contribution:
         """Assign the target situation to task modules (5.5.1) without pursuing it yet: they learn from the
-        experience that follows (the experiment reads its target before the exploration)."""
+        experience that follows (the experiment reads its target before the exploration). Returns the
+        target's contribution vector."""
         t = self.space.contribution(obs)
         if t is None:
             raise UserError("target: the object is not seen in any camera of the bottom space")
         if self.cfg.task_modules:
             for e in self.h.assign_task(t):
                 self.events.append(f"step {self.step_count}: {self.describe(e)}")
+        return t
 
     def set_target(self, obs: dict[str, Centroid]) -> None:
-        t = self.space.contribution(obs)
-        if t is None:
-            raise UserError("target: the object is not seen in any camera of the bottom space")
-        self.prepare_task(obs)
+        self.strategy.target = self.prepare_task(obs)
         self.target_obs = dict(obs)
-        self.strategy.target = t
         self.events.append(f"step {self.step_count}: target set at "
                            + ", ".join(f"{k} ({c.x:.2f}, {c.y:.2f})" for k, c in obs.items() if c.seen))
 
