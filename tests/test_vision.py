@@ -87,3 +87,30 @@ def test_ball_at_the_robots_front_drops_out_of_the_bottom_of_the_image():
     assert ys == sorted(ys) and ys[-1] > 80  # coming closer, the ball moves down the image
     touching = _detect(cam, snapshot(0.0, 0.0, 0.0, ball=(front, 0.0)))["ball"]
     assert not touching.seen  # below the field of view, as on the real robot (Fig. 3.19 (2))
+
+
+def test_vision_on_palette_indices_equals_vision_on_the_rgb_image():
+    """A noise-free frame is read from its palette indices (ColorDetector.detect_index): the same blobs as
+    converting its RGB image to HSV and thresholding it, for both cameras and both goal colours."""
+    from helpers import FieldConfig, build_field
+
+    from lab.sense.camera import PALETTE, OmniCamera, PerspectiveCamera
+    from lab.sense.config import OmniConfig, PerspectiveConfig
+
+    rng = np.random.default_rng(4)
+    for color in ("blue", "yellow"):
+        geometry = build_field(FieldConfig(goal_color=color))
+        for cam in (PerspectiveCamera(PerspectiveConfig(), geometry, color), OmniCamera(OmniConfig(), geometry, color)):
+            det = ColorDetector(VisionConfig(), color_ranges(VisionConfig(), color, True), (cam.height, cam.width),
+                                PALETTE)
+            seen = 0
+            for _ in range(100):
+                s = snapshot(rng.uniform(-2.2, 2.2), rng.uniform(-1.4, 1.4), rng.uniform(-math.pi, math.pi),
+                             ball=(rng.uniform(-2.3, 2.3), rng.uniform(-1.5, 1.5)))
+                index = cam.render_index(s, new=True)
+                rgb = cam.render(s, new=True)
+                assert np.array_equal(PALETTE[index], rgb)
+                a, b = det.detect_index(index), det.detect(rgb)
+                assert a == b
+                seen += a["goal"].seen + a["ball"].seen
+            assert seen >= 10  # the poses do show the objects (the narrow perspective view least often)

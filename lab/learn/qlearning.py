@@ -3,6 +3,8 @@ uniform-grid state space of the baseline a user would pick instead of a self-seg
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -18,9 +20,12 @@ def q_update(Q: np.ndarray, s: int, a: int, r: float, s_next: int, alpha: float,
 
 def greedy(q_row: np.ndarray, rng: np.random.Generator, allowed: np.ndarray | None = None) -> int:
     """The action of largest Q (ties broken at random), among the allowed ones."""
-    q = np.where(allowed, q_row, -np.inf) if allowed is not None else q_row
-    best = np.flatnonzero(q == q.max())
-    return int(best[0] if len(best) == 1 else rng.choice(best))
+    q = q_row.tolist()  # a handful of actions: scalar arithmetic costs less than numpy calls here
+    if allowed is not None:
+        q = [v if ok else -math.inf for v, ok in zip(q, allowed.tolist(), strict=True)]
+    top = max(q)
+    best = [i for i, v in enumerate(q) if v == top]
+    return best[0] if len(best) == 1 else int(rng.choice(best))
 
 
 def select_action(q_row: np.ndarray, epsilon: float, rng: np.random.Generator,
@@ -60,6 +65,8 @@ class UniformGrid:
         self.n_features = len(self.low)
         self.n_states = self.cells ** self.n_features
         self._radix = self.cells ** np.arange(self.n_features)[::-1]
+        self._lo, self._hi = self.low.tolist(), self.high.tolist()
+        self._span = (self.high - self.low).tolist()
 
     def cell(self, s: np.ndarray) -> np.ndarray:
         """Cell index per feature (..., d): 0 below lo, 1..bins inside, bins + 1 at or above hi."""
@@ -69,7 +76,20 @@ class UniformGrid:
         return np.where(s < self.low, 0, np.where(s >= self.high, self.bins + 1, inside))
 
     def classify(self, s: np.ndarray) -> int:
-        return int(self.cell(s) @ self._radix)
+        """The state of one sensor vector: the per-step path, in scalar arithmetic (the same operations as
+        cell, which costs more in numpy calls than in arithmetic on five numbers)."""
+        x, bins, cells = 0, self.bins, self.cells
+        for v, lo, hi, span in zip(np.asarray(s, float).tolist(), self._lo, self._hi, self._span, strict=True):
+            if v < lo:
+                c = 0
+            elif v >= hi:
+                c = bins + 1
+            elif v != v:  # NaN: cell() puts it in the first inside cell
+                c = 1
+            else:
+                c = min(max(math.floor((v - lo) / span * bins), 0), bins - 1) + 1
+            x = x * cells + c
+        return x
 
     def classify_many(self, S: np.ndarray) -> np.ndarray:
         return self.cell(S) @ self._radix

@@ -5,7 +5,9 @@ walled field): floor and lines, the goal's coloured faces, the white walls (alwa
 when both are on a ray), then the ball. The static scene is built once; a frame transforms its vertices in
 one matrix product, clips them at the near plane (perspective) and fills the walls (which never overlap in
 the image) in one call; the goal's faces overlap, so each is filled on its own (cv2.fillPoly with several
-polygons fills by the even-odd rule).
+polygons fills by the even-odd rule). A camera draws palette indices (one byte per pixel, :data:`PALETTE`);
+``render`` gives the RGB image, ``render_index`` the index image (vision reads a noise-free frame from it
+without converting colours, see :meth:`lab.sense.vision.ColorDetector.detect_index`).
 
 * :class:`PerspectiveCamera` -- a pinhole camera at the robot's front, tilted down (4.3.1: 35 x 30 deg,
   23.5 deg; 3.12.1: 65 deg horizontal). The camera has no roll, so the horizon is a fixed row of the image.
@@ -24,13 +26,12 @@ from lab.sense.config import OmniConfig, PerspectiveConfig
 from lab.world.field import FieldGeometry
 from lab.world.physics import WorldSnapshot
 
-FLOOR = (34, 139, 34)
-LINE = (240, 240, 240)
-WALL = (222, 222, 222)
-SKY = (88, 88, 100)
-BALL = (255, 110, 0)
-BODY = (40, 40, 40)
-GOAL_COLORS = {"blue": (20, 60, 230), "yellow": (235, 205, 20)}
+COLORS = {"floor": (34, 139, 34), "line": (240, 240, 240), "wall": (222, 222, 222), "sky": (88, 88, 100),
+          "ball": (255, 110, 0), "body": (40, 40, 40), "blue": (20, 60, 230), "yellow": (235, 205, 20)}
+GOAL_COLORS = {k: COLORS[k] for k in ("blue", "yellow")}
+PALETTE = np.array(list(COLORS.values()), np.uint8)  # (colours, 3): a palette index's RGB
+_INDEX = {name: i for i, name in enumerate(COLORS)}
+FLOOR, LINE, WALL, SKY, BALL, BODY = (_INDEX[k] for k in ("floor", "line", "wall", "sky", "ball", "body"))
 SHIFT = 4  # sub-pixel bits of the drawing coordinates
 ONE = 1 << SHIFT
 _LIMIT = 1e5  # drawing coordinates are clamped to +-this many pixels
@@ -47,10 +48,6 @@ def _draw16(uv16: np.ndarray) -> np.ndarray:
     np.maximum(uv16, -_LIMIT * ONE, out=uv16)
     return np.rint(uv16, out=uv16).astype(np.int32)
 
-
-def _to_draw(uv: np.ndarray) -> np.ndarray:
-    """Drawing coordinates of points in pixels (scaling by ONE, a power of two, commutes with the clamp)."""
-    return _draw16(uv * ONE)
 
 
 def _near_clip_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -85,6 +82,11 @@ def _subdivide(segments: np.ndarray, max_len: float) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 2, 3))
 
 
+def _rgb(index: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The RGB image (H, W, 3) of an index image (H, W), into out if given."""
+    return np.take(PALETTE, index, axis=0, out=out)
+
+
 def _rot_z(theta: float) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -107,7 +109,7 @@ class PerspectiveCamera:
                                [-math.sin(tau), 0.0, -math.cos(tau)],
                                [math.cos(tau), 0.0, -math.sin(tau)]])
         self.t_cam = np.array([cfg.forward, 0.0, cfg.height])
-        self.goal_color = GOAL_COLORS[goal_color]
+        self.goal_color = _INDEX[goal_color]
         self.n_goal = len(geometry.goal_quads)
         quads = np.concatenate([geometry.goal_quads, geometry.wall_quads])
         self.n_quads = len(quads)
@@ -122,13 +124,14 @@ class PerspectiveCamera:
         # x / z * (ONE f) + ONE c equals ONE (x / z * f + c) exactly
         self.f16, self.c16 = self.f * ONE, self.c * ONE
         self._Rt = self.R_cam @ self.t_cam
+        self._sin_cos_tilt = (math.sin(tau), math.cos(tau))
         self._cand = np.empty((self.n_quads, 8, 3))  # buffers of _polygons, reused per frame
         self._ext = np.empty((self.n_quads, 2, 8, 2))
         self._slot0 = 8 * np.arange(self.n_quads)[:, None]
         # a polygon wholly more than 2 pixels beyond a side of the image colours no pixel: the least reach
         # (right, down, left, up of the centre, 1/ONE pixels) of a polygon that may show
-        self._show = ONE * np.array([-2.0 - self.cx, -2.0 - self.cy, self.cx - (self.width + 1.0),
-                                     self.cy - (self.height + 1.0)])
+        self._show_l = (ONE * np.array([-2.0 - self.cx, -2.0 - self.cy, self.cx - (self.width + 1.0),
+                                        self.cy - (self.height + 1.0)])).tolist()
         # polygons reaching beyond the guard band are cut to it before filling (see _guard_clip)
         self._guard_radius = 1.5 * max(self.width, self.height)
         g = self._guard_radius
@@ -136,13 +139,13 @@ class PerspectiveCamera:
                                 [self.cx + g, self.cy + g], [self.cx - g, self.cy + g]], np.float32)
         self._g16 = g * ONE
         self.goal_line_x = geometry.goal_mouth[0]
-        self.base = np.empty((self.height, self.width, 3), np.uint8)
-        self.base[:] = FLOOR
+        self.base = np.full((self.height, self.width), FLOOR, np.uint8)  # palette indices
         v_h = self.cy - self.fy * math.tan(tau)  # the horizon's row
         n_sky = int(min(max(math.floor(v_h) + 1, 0), self.height))
         self.base[:n_sky] = SKY
         self.horizon_row = v_h
-        self.image = self.base.copy()
+        self.index = self.base.copy()
+        self.image = PALETTE[self.base]
 
     # -- geometry ----------------------------------------------------------------------------------------
     def min_floor_depth(self, tau: float) -> float:
@@ -154,9 +157,11 @@ class PerspectiveCamera:
     def world_to_camera(self, robot_x: float, robot_y: float, heading: float) -> tuple[np.ndarray, np.ndarray]:
         """(M, m0) with p_cam = M p_world + m0 for a robot pose."""
         c, s = math.cos(heading), math.sin(heading)
-        # world -> robot: p_r = Rz(-heading) (p - robot); robot -> camera: p_c = R_cam (p_r - t_cam)
-        rz = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        M = self.R_cam @ rz
+        # world -> robot: p_r = Rz(-heading) (p - robot); robot -> camera: p_c = R_cam (p_r - t_cam). With
+        # R_cam's zeros and unit entries, each entry of M = R_cam Rz(-heading) is one product (as the matrix
+        # product computes it, bit for bit).
+        st, ct = self._sin_cos_tilt
+        M = np.array([[s, -c, 0.0], [-st * c, -st * s, -ct], [ct * c, ct * s, -st]])
         m0 = -(M @ np.array([robot_x, robot_y, 0.0]) + self._Rt)
         return M, m0
 
@@ -196,12 +201,10 @@ class PerspectiveCamera:
         uv = pts[..., :2] / np.maximum(pts[..., 2:3], near)
         uv *= self.f16
         uv += self.c16
-        ext = self._ext  # (q, 2, 8, 2): uv - c, then c - uv; the most of each over the 8 slots, pairwise
+        ext = self._ext  # (q, 2, 8, 2): uv - c, then c - uv; the most of each over the 8 slots
         np.subtract(uv, self.c16, out=ext[:, 0])
         np.subtract(self.c16, uv, out=ext[:, 1])
-        m = np.maximum(ext[:, :, :4], ext[:, :, 4:])
-        m = np.maximum(m[:, :, :2], m[:, :, 2:])
-        return uv, code, np.maximum(m[:, :, 0], m[:, :, 1]).reshape(-1, 4)
+        return uv, code, ext.max(axis=2).reshape(-1, 4)
 
     def _guard_clip(self, uv16: np.ndarray) -> np.ndarray | None:
         """A convex polygon (in 1/ONE pixels) reaching far outside the image, cut to a guard band around it
@@ -209,16 +212,21 @@ class PerspectiveCamera:
         area, inter = cv2.intersectConvexConvex((uv16 / ONE).astype(np.float32), self._guard)
         if inter is None:  # no overlap, or a degenerate polygon (repeated vertex): fill it as it is
             return None if area == 0 else _draw16(uv16)
-        return _to_draw(inter.reshape(-1, 2))
+        inter = inter.reshape(-1, 2) * ONE  # within the guard band: no clamping needed
+        return np.rint(inter, out=inter).astype(np.int32)
 
     # -- rendering -------------------------------------------------------------------------------------
     def render(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
-        """Draw the view from the robot's pose into the camera's buffer (or a new array) and return it (RGB,
-        uint8).
+        """The view from the robot's pose in the camera's RGB buffer (or a new array), uint8."""
+        return _rgb(self.render_index(snapshot), None if new else self.image)
+
+    def render_index(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
+        """Draw the view from the robot's pose into the camera's index buffer (or a new array) and return it
+        (palette indices, uint8).
 
         Only what may show is drawn: line pieces in front of the near plane, and quads in front of it that
         do not lie wholly beyond one side of the image (these would colour no pixel)."""
-        img = self.base.copy() if new else self.image
+        img = self.base.copy() if new else self.index
         if not new:
             np.copyto(img, self.base)
         p = snapshot.robot
@@ -233,24 +241,28 @@ class PerspectiveCamera:
             uv += self.c16
             cv2.polylines(img, _draw16(uv), False, LINE, 1, cv2.LINE_8, SHIFT)
         uv, code, reach = self._polygons(cam[:nq4].reshape(-1, 4, 3))
-        # quads in front of the near plane and not wholly beyond one side of the image
-        ok = reach >= self._show
-        shown = np.flatnonzero((code > 0) & ok[:, 0] & ok[:, 1] & ok[:, 2] & ok[:, 3]).tolist()
-        polys = _draw16(uv)
-        reach_l = reach.tolist()
-        drawn: dict[int, np.ndarray | None] = {}
-        for i in shown:
-            if max(reach_l[i]) > self._g16:
-                drawn[i] = self._guard_clip(uv[i][_CLIP_KEEP[code[i]]])
+        # quads in front of the near plane and not wholly beyond one side of the image, in index order
+        s0, s1, s2, s3 = self._show_l
+        g16 = self._g16
+        polys = None
+        goal, walls = [], []
+        for i, (c, r) in enumerate(zip(code.tolist(), reach.tolist(), strict=True)):
+            if not c or r[0] < s0 or r[1] < s1 or r[2] < s2 or r[3] < s3:
+                continue
+            if max(r) > g16:
+                poly = self._guard_clip(uv[i][_CLIP_KEEP[c]])
+                if poly is None:
+                    continue
             else:
-                drawn[i] = polys[i]
-        for i in shown:  # goal faces overlap in the image: one convex fill each
-            if i < ng and drawn[i] is not None:
-                cv2.fillConvexPoly(img, drawn[i], self.goal_color, cv2.LINE_8, SHIFT)
+                if polys is None:
+                    polys = _draw16(uv)
+                poly = polys[i]
+            (goal if i < ng else walls).append(poly)
+        for poly in goal:  # goal faces overlap in the image: one convex fill each
+            cv2.fillConvexPoly(img, poly, self.goal_color, cv2.LINE_8, SHIFT)
         ball_in_goal = snapshot.ball is not None and snapshot.ball[0] > self.goal_line_x
         if ball_in_goal:
             self._draw_ball(img, snapshot, M, m0)
-        walls = [drawn[i] for i in shown if i >= ng and drawn[i] is not None]
         if walls:  # walls never overlap in the image: one even-odd fill for all
             cv2.fillPoly(img, walls, WALL, cv2.LINE_8, SHIFT)
         if snapshot.ball is not None and not ball_in_goal:
@@ -296,7 +308,7 @@ class OmniCamera:
         self.R = cfg.size_px / 2
         self.phi_max = math.radians(cfg.max_angle_deg)
         self.k = self.R / self.phi_max  # pixels per radian
-        self.goal_color = GOAL_COLORS[goal_color]
+        self.goal_color = _INDEX[goal_color]
         self.n_goal = len(geometry.goal_quads)
         # Straight edges curve in the mirror: each quad's outline has its horizontal edges cut into pieces of
         # at most `piece` metres (vertical edges map to radial lines and need no cuts); lines likewise.
@@ -316,13 +328,13 @@ class OmniCamera:
         self.goal_line_x = geometry.goal_mouth[0]
         yy, xx = np.mgrid[0:self.height, 0:self.width]
         rr = np.hypot(xx - self.c, yy - self.c)
-        self.base = np.empty((self.height, self.width, 3), np.uint8)
-        self.base[:] = SKY
+        self.base = np.full((self.height, self.width), SKY, np.uint8)  # palette indices
         self.base[rr <= self.k * math.pi / 2] = FLOOR  # rays below the horizon see the floor
         self.body_px = self.k * math.atan2(cfg.body_radius, cfg.height)
         self._centre = (round(self.c * ONE), round(self.c * ONE))
         self._body = round(self.body_px * ONE)
-        self.image = self.base.copy()
+        self.index = self.base.copy()
+        self.image = PALETTE[self.base]
         # drawing coordinates, rewritten per frame; the outlines are fixed views into them
         self._uv = np.empty((len(self.static), 2), np.int32)
         polys = [self._uv[sl] for sl in self._slices]
@@ -350,9 +362,13 @@ class OmniCamera:
         return self.pixel(np.asarray(points, float).reshape(-1, 3) @ rz.T + t)
 
     def render(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
-        """Draw the mirror view around the robot into the camera's buffer (or a new array) and return it (RGB,
-        uint8)."""
-        img = self.base.copy() if new else self.image
+        """The mirror view around the robot in the camera's RGB buffer (or a new array), uint8."""
+        return _rgb(self.render_index(snapshot), None if new else self.image)
+
+    def render_index(self, snapshot: WorldSnapshot, new: bool = False) -> np.ndarray:
+        """Draw the mirror view around the robot into the camera's index buffer (or a new array) and return
+        it (palette indices, uint8)."""
+        img = self.base.copy() if new else self.index
         if not new:
             np.copyto(img, self.base)
         rz, t = self._to_robot(snapshot)

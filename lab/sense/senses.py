@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
 
 from lab.errors import UserError
-from lab.sense.camera import OmniCamera, PerspectiveCamera
+from lab.sense.camera import PALETTE, OmniCamera, PerspectiveCamera
 from lab.sense.config import NoiseConfig, OmniConfig, PerspectiveConfig, VisionConfig
 from lab.sense.vision import LOST_BLOBS, NOT_SEEN, Blob, ColorDetector, color_ranges
 from lab.world.field import FieldGeometry
@@ -33,16 +34,23 @@ class SetCameraNoise:
 
 @dataclass(frozen=True)
 class CameraView:
-    """One camera's image (RGB, its own array: never drawn into again) and its detections by object name
-    ('ball', 'goal')."""
+    """One camera's image and its detections by object name ('ball', 'goal'). The pixels are RGB, or palette
+    indices when a palette is given (a noise-free frame: its RGB image is made only when asked for). Each view
+    has arrays of its own, never drawn into again."""
 
     name: str
-    image: np.ndarray
+    pixels: np.ndarray
     blobs: Mapping[str, Blob]
+    palette: np.ndarray | None = None
+
+    @cached_property
+    def image(self) -> np.ndarray:
+        """RGB, uint8 (H, W, 3)."""
+        return self.pixels if self.palette is None else np.take(self.palette, self.pixels, axis=0)
 
     @property
     def size(self) -> tuple[int, int]:
-        return self.image.shape[1], self.image.shape[0]
+        return self.pixels.shape[1], self.pixels.shape[0]
 
 
 @dataclass(frozen=True)
@@ -82,7 +90,8 @@ class Senses:
             self.cameras["omni"] = OmniCamera(omni, geometry, goal_color)
         ranges = color_ranges(vision, goal_color, with_ball)
         self.objects = tuple(ranges)
-        self.detectors = {n: ColorDetector(vision, ranges, (c.height, c.width)) for n, c in self.cameras.items()}
+        self.detectors = {n: ColorDetector(vision, ranges, (c.height, c.width), PALETTE)
+                          for n, c in self.cameras.items()}
         self.rng = rng
         self.pixel_sigma, self.miss_prob = noise.pixel_sigma, noise.miss_prob
         self._banks: dict[str, _NoiseBank] = {}
@@ -117,8 +126,12 @@ class Senses:
         """Render the cameras (all enabled ones by default), detect the objects, update the lost memory."""
         views = {}
         for name in (self.cameras if cameras is None else cameras):
-            img = self.render(snapshot, name, new=True)
-            blobs = self.detectors[name].detect(img)
+            if self.pixel_sigma > 0.0:
+                img, palette = self.render(snapshot, name, new=True), None
+                blobs = self.detectors[name].detect(img)
+            else:  # noise-free: vision reads the palette indices, the RGB image is made if someone looks
+                img, palette = self.cameras[name].render_index(snapshot, new=True), PALETTE
+                blobs = self.detectors[name].detect_index(img)
             width = self.cameras[name].width
             for obj, b in blobs.items():
                 if b.seen and self.miss_prob > 0.0 and self.rng.random() < self.miss_prob:
@@ -129,5 +142,5 @@ class Senses:
                 else:
                     b = LOST_BLOBS[self._last_side.get(key, 0)]
                 blobs[obj] = b
-            views[name] = CameraView(name, img, blobs)
+            views[name] = CameraView(name, img, blobs, palette)
         return Percept(snapshot.step, views)

@@ -43,18 +43,31 @@ class ColorDetector:
     """Finds the largest blob of each named colour in an RGB image; buffers are reused across frames."""
 
     def __init__(self, cfg: VisionConfig, colors: dict[str, tuple[tuple[int, ...], tuple[int, ...]]],
-                 shape: tuple[int, int]):
+                 shape: tuple[int, int], palette: np.ndarray | None = None):
         self.cfg = cfg
         self.ranges = {k: (np.array(lo, np.uint8), np.array(hi, np.uint8)) for k, (lo, hi) in colors.items()}
         self.hsv = np.empty(shape + (3,), np.uint8)
         self.mask = np.empty(shape, np.uint8)
+        # per object, the mask value of each palette colour: the same conversion and thresholds as detect's
+        self.luts: dict[str, np.ndarray] = {}
+        if palette is not None:
+            hsv = cv2.cvtColor(np.asarray(palette, np.uint8).reshape(1, -1, 3), cv2.COLOR_RGB2HSV)
+            for k, (lo, hi) in self.ranges.items():
+                lut = np.zeros(256, np.uint8)
+                lut[:len(palette)] = cv2.inRange(hsv, lo, hi).ravel()
+                self.luts[k] = lut
 
     def detect(self, rgb: np.ndarray) -> dict[str, Blob]:
         cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV, dst=self.hsv)
-        return {name: self._largest(lo, hi) for name, (lo, hi) in self.ranges.items()}
+        return {name: self._largest(cv2.inRange(self.hsv, lo, hi, dst=self.mask))
+                for name, (lo, hi) in self.ranges.items()}
 
-    def _largest(self, lo: np.ndarray, hi: np.ndarray) -> Blob:
-        mask = cv2.inRange(self.hsv, lo, hi, dst=self.mask)
+    def detect_index(self, index: np.ndarray) -> dict[str, Blob]:
+        """detect of the RGB image of an index image (palette given at construction), without making it: each
+        pixel's mask value is its palette colour's (exact for a noise-free frame)."""
+        return {name: self._largest(cv2.LUT(index, lut, dst=self.mask)) for name, lut in self.luts.items()}
+
+    def _largest(self, mask: np.ndarray) -> Blob:
         if cv2.countNonZero(mask) < self.cfg.min_area:  # no blob can be large enough (a cheap test)
             return NOT_SEEN
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
