@@ -57,12 +57,13 @@ def bench(repeats: int = 2000, scenario: str = "random-walk", ch3_scenario: str 
     senses = sim.senses
     out: dict[str, float] = {}
     out["physics_step_us"] = _median_us(lambda i: sim.world.step(walk.act()), repeats)
+    noise_free = senses.pixel_sigma == 0.0  # then the loop's vision reads palette indices (Senses.observe)
     for cam in senses.cameras:
-        out[f"{cam}_render_us"] = _median_us(lambda i, c=cam: senses.cameras[c].render(snaps[i % len(snaps)]),
-                                             repeats)
-        images = [senses.cameras[cam].render(s).copy() for s in snaps[:100]]
-        det = senses.detectors[cam]
-        out[f"{cam}_features_us"] = _median_us(lambda i, d=det, im=images: d.detect(im[i % len(im)]), repeats)
+        c, det = senses.cameras[cam], senses.detectors[cam]
+        render, detect = (c.render_index, det.detect_index) if noise_free else (c.render, det.detect)
+        out[f"{cam}_render_us"] = _median_us(lambda i, r=render: r(snaps[i % len(snaps)]), repeats)
+        frames = [render(s).copy() for s in snaps[:100]]
+        out[f"{cam}_features_us"] = _median_us(lambda i, d=detect, fr=frames: d(fr[i % len(fr)]), repeats)
     sim.reset()
     out["full_loop_us"] = _median_us(lambda i: sim.step(walk.act()), repeats)
     # chapter 3: one perspective camera (65 deg), ball and goal, no omni camera

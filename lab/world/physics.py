@@ -259,6 +259,7 @@ class World:
         k, vmax, half, grip, dt = rc.motor_gain, rc.max_speed, rc.track / 2, rc.grip, self.dt
         target_l, target_r = ul * vmax, ur * vmax
         stall = 1.5 * k * vmax
+        apply, space_step = b.apply_force_at_local_point, self.space.step
         for _ in range(self.physics_cfg.substeps):
             a = b.angle
             c, s = math.cos(a), math.sin(a)
@@ -271,9 +272,9 @@ class World:
                 b.velocity = (v_fwd * c - v_lat_new * s, v_fwd * s + v_lat_new * c)
             fl = min(max(k * (target_l - (v_fwd - w * half)), -stall), stall)
             fr = min(max(k * (target_r - (v_fwd + w * half)), -stall), stall)
-            b.apply_force_at_local_point((fl, 0.0), (0.0, half))
-            b.apply_force_at_local_point((fr, 0.0), (0.0, -half))
-            self.space.step(dt)
+            apply((fl, 0.0), (0.0, half))
+            apply((fr, 0.0), (0.0, -half))
+            space_step(dt)
         self.step_count += 1
         self.time = self.step_count * self.physics_cfg.control_period
         self.snapshot = self._snapshot()
@@ -288,10 +289,11 @@ class World:
             ball, ball_v = (float(bp.x), float(bp.y)), (float(bv.x), float(bv.y))
         else:
             ball, ball_v = None, (0.0, 0.0)
-        heading = math.atan2(math.sin(b.angle), math.cos(b.angle))
+        a, (x, y) = b.angle, b.position
+        heading = math.atan2(math.sin(a), math.cos(a))
         return WorldSnapshot(
             step=self.step_count, time=self.time,
-            robot=Pose(float(b.position.x), float(b.position.y), heading),
+            robot=Pose(float(x), float(y), heading),
             robot_velocity=(float(vx), float(vy), float(b.angular_velocity)),
             ball=ball, ball_velocity=ball_v, ball_diameter=self.diameter,
             rolling_friction=self.rolling_friction, torques=self._torques, events=events)
