@@ -49,7 +49,6 @@ def _draw16(uv16: np.ndarray) -> np.ndarray:
     return np.rint(uv16, out=uv16).astype(np.int32)
 
 
-
 def _near_clip_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each pattern of a quad's vertices in front of the near plane (bit i: vertex i), where each of the
     8 slots of its clipped polygon comes from (i: vertex i, 4 + i: the crossing on edge i -> i + 1), which
