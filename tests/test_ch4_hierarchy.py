@@ -145,6 +145,32 @@ def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
     assert len(h.layers) == 2 and h.layers[1].n_modules >= 1 and h.layers[1].n_updates > 0
 
 
+def test_a_layer_on_two_lower_modules_has_one_and_the_stacking_stops():
+    """4.2.5: fewer modules than states. The layer-1 task module (its goal at bottom module 0) never sees a
+    transition into its goal (the robot only goes 0 -> 3), so its activation at the other state stays 0 and
+    step 5 would add a second module there; on two states the layer keeps one, and nothing is stacked on it."""
+    h = Hierarchy(4, 2, HierarchyParams(bottom=LayerParams(replay=0, gamma=0.5),
+                                        higher=LayerParams(replay=100, neighbor=0.5, min_visits=0),
+                                        pattern_floor=0.0))
+    for g in (0, 3):
+        h.layers[0].add(g)
+    b = h.layers[0]
+    d = np.abs(np.arange(4)[None, :] - b.goals[:, None])
+    b.Q[:] = (0.5 ** d)[:, :, None]
+    b.refresh()
+    h.assign_task(Contribution.one(0))
+    for _ in range(5):
+        h.begin()
+        for x in (0, 1, 2, 3):
+            h.observe(Contribution.one(x), Contribution.one(0), learn=True, distribute=False)
+    assert len(h.clocks[1].record) == 5
+    h.restack()
+    up = h.layers[1]
+    assert len(h.layers) == 2 and up.n_modules == 1 and up.fixed.tolist() == [True]
+    assert up.state_activations(np.array([1]))[0, 0] < 0.5  # low where the robot went: no module there
+    assert h.restack() == [] and len(h.layers) == 2
+
+
 def test_bottom_module_changes_reach_the_layer_above():
     h = stub_hierarchy()
     up = h.layers[1]

@@ -202,3 +202,33 @@ def test_the_policy_leaves_out_the_modules_own_goal_state():
     layer.Q[0, 4] = [0.6, 0.0]  # at the goal itself: action 0 (how to come back after leaving)
     np.testing.assert_allclose(layer.policy(0, at(3.6)), [0.0, 1.0])  # eq. 4.2 would give [0.6, 0.4]
     np.testing.assert_allclose(layer.policy(0, Contribution.one(4)), [1.0, 0.0])  # all at the goal
+
+
+def test_a_layer_keeps_fewer_modules_than_states():
+    """4.2.5: "it assigns fewer learning modules than the number of states": step 5 adds no module once a
+    layer has n_states - 1, however low the others' activations are."""
+    up = Layer(1, np.array([3, 7]), np.array([3, 7]), LayerParams(replay=0, min_visits=0))
+    up.assign(0)  # the task module, its goal at lower module 3; it knows nothing yet (g = 0 at state 1)
+    assert up.distribute(Contribution.one(1)) is None and up.n_modules == 1  # on two states: one module
+    up = Layer(1, np.array([3, 7, 9]), np.array([3, 7, 9]), LayerParams(replay=0, min_visits=0))
+    up.assign(0)
+    ev = up.distribute(Contribution.one(2))
+    assert ev.kind == "added" and ev.goal == 9 and up.n_modules == 2
+    assert up.distribute(Contribution.one(1)) is None and up.n_modules == 2  # three states: two modules
+
+
+def test_a_layer_left_with_as_many_modules_as_states_deletes_one():
+    """The lower layer deleted a module that was no goal here: two modules on two states. Step 6 deletes the
+    query module although the others' activation is low (0 < delete_above); never the task module."""
+    up = Layer(1, np.array([3, 7, 9]), np.array([3, 7, 9]), LayerParams(replay=0, min_visits=0))
+    up.assign(0)  # the task module, at lower module 3
+    up.add(1)  # at lower module 7
+    assert up.remove_key(9) == [] and up.n_states == 2 and up.n_modules == 2
+    assert up.distribute(Contribution.one(0)) is None  # the query is the task module: kept
+    ev = up.distribute(Contribution.one(1))
+    assert ev.kind == "deleted" and ev.goal == 7 and up.n_modules == 1 and up.fixed.tolist() == [True]
+
+
+def test_the_cap_does_not_touch_a_layer_with_room():
+    layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3)  # 9 states, 3 modules
+    assert layer.distribute(Contribution.one(8)).kind == "added"

@@ -22,7 +22,8 @@ activation that module sent.
 transitions are recorded even before a layer exists above it, so a new layer is grown by running its
 learning and self-distribution over that record (our choice: the thesis does not say how a new layer
 starts). A layer built on a single module has a single state and nothing to learn; layers above a layer
-with at most one module are removed.
+with at most one module are removed. A layer keeps fewer modules than states (4.2.5, see
+:meth:`~lab.learn.modules.Layer.distribute`), so a layer on two modules has one and the stacking stops.
 
 *Task strategy (4.2.6).* :class:`TaskStrategy`.
 """

@@ -248,7 +248,22 @@ class Layer:
         the robot is in); a goal (new or moved) must be a state that has been the nearest state of at least
         min_visits situations -- the others' activation is low at a state nobody has experienced, which says
         nothing about the distance to their goals, and goals drifted there would never be reached; a move
-        needs the others' activation to be lower by move_margin, so goals do not jitter.
+        needs the others' activation to be lower by move_margin, so goals do not jitter; a layer keeps fewer
+        modules than representative states (4.2.5: "it assigns fewer learning modules than the number of
+        states, fewer number of states is assigned at higher layer"), so step 5 adds none once a layer has
+        n_states - 1 -- a layer on two lower modules has one, and the layering of 4.2.5 stops there -- and
+        step 6 deletes the query module of a layer that has as many modules as states (its density can be no
+        higher; it happens when the lower layer deletes a module).
+
+        Why the cap: on two lower modules step 6 seldom reduces a layer to one module. Its situations are
+        patterns over the same two states; the task module (5.5.1) has its goal at one of them, and its value
+        at the other stays low (seed 2, layer 3, its last 14,500 steps: 72 transitions, 43 ended by the hold
+        cap, 18 into the task module's goal; its V there 0.55, at its own goal drifted to 1.63, since the
+        0.4 / 0.6 mixtures fit only weighted sums). So step 5 adds a module at the other state, and step 6
+        deletes it only if the task module's activation there is high (0.55: not above 0.9, nor 0.65; 6 of
+        921 decisions did); the module step 6 would delete -- the task module, the other's activation about
+        0.98 at both states -- is never deleted. Layers of two modules on two states were stacked up to
+        ``max_layers``.
         """
         p = self.p
         big = s.w > p.neighbor
@@ -272,13 +287,14 @@ class Layer:
         known = self.visits[nb] >= p.min_visits
         if query is None:
             nearest = int(np.argmax(w_nb))
-            if vno.max() < p.add_below and M < p.max_modules and self.visits[nb[nearest]] >= (
+            room = M < min(p.max_modules, self.n_states - 1)  # fewer modules than states (4.2.5)
+            if vno.max() < p.add_below and room and self.visits[nb[nearest]] >= (
                     p.min_visits if p.add_min_visits is None else p.add_min_visits):
                 return self.add(int(nb[nearest]))
             return None
         if self.fixed[query]:
             return None  # a task module stays where its task is (5.5.1)
-        if vno.min() > p.delete_above:
+        if vno.min() > p.delete_above or M >= self.n_states:  # 6; or every state is a goal (4.2.5)
             return self.delete(query)
         here = int(np.flatnonzero(nb == self.goals[query])[0])
         cand = np.where(known, vno, np.inf)
