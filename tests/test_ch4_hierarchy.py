@@ -128,9 +128,10 @@ def test_layers_stack_while_the_top_has_more_than_one_module_and_stop_at_one():
     assert len(h.layers) == 2 and h.layers[1].n_modules == 1  # a layer on one module is removed
 
 
-def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
+def _chain_with_two_bottom_modules(neighbor: float) -> Hierarchy:
+    """A 4-state chain, bottom modules with goals at its ends and values 0.5 ** distance."""
     h = Hierarchy(4, 2, HierarchyParams(bottom=LayerParams(replay=0, gamma=0.5),
-                                        higher=LayerParams(replay=100, neighbor=0.3, min_visits=0),
+                                        higher=LayerParams(replay=100, neighbor=neighbor, min_visits=0),
                                         pattern_floor=0.0))
     for g in (0, 3):
         h.layers[0].add(g)
@@ -138,6 +139,11 @@ def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
     d = np.abs(np.arange(4)[None, :] - b.goals[:, None])
     b.Q[:] = (0.5 ** d)[:, :, None]
     b.refresh()
+    return h
+
+
+def test_a_new_layer_grows_on_the_record_of_the_top_layers_transitions():
+    h = _chain_with_two_bottom_modules(0.3)
     for x in [0, 1, 2, 3, 2, 1, 0] * 5:  # move to and fro: the dominant bottom module changes
         h.observe(Contribution.one(x), Contribution.one(0), learn=True, distribute=False)
     assert len(h.clocks[1].record) > 0
@@ -149,15 +155,7 @@ def test_a_layer_on_two_lower_modules_has_one_and_the_stacking_stops():
     """4.2.5: fewer modules than states. The layer-1 task module (its goal at bottom module 0) never sees a
     transition into its goal (the robot only goes 0 -> 3), so its activation at the other state stays 0 and
     step 5 would add a second module there; on two states the layer keeps one, and nothing is stacked on it."""
-    h = Hierarchy(4, 2, HierarchyParams(bottom=LayerParams(replay=0, gamma=0.5),
-                                        higher=LayerParams(replay=100, neighbor=0.5, min_visits=0),
-                                        pattern_floor=0.0))
-    for g in (0, 3):
-        h.layers[0].add(g)
-    b = h.layers[0]
-    d = np.abs(np.arange(4)[None, :] - b.goals[:, None])
-    b.Q[:] = (0.5 ** d)[:, :, None]
-    b.refresh()
+    h = _chain_with_two_bottom_modules(0.5)
     h.assign_task(Contribution.one(0))
     for _ in range(5):
         h.begin()
