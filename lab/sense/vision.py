@@ -40,7 +40,8 @@ LOST_BLOBS = {-1: Blob(False, lost=-1), 0: NOT_SEEN, 1: Blob(False, lost=1)}
 
 
 class ColorDetector:
-    """Finds the largest blob of each named colour in an RGB image; buffers are reused across frames."""
+    """Finds the largest blob of each named colour in an RGB image, or in an index image of a palette given at
+    construction; buffers are reused across frames."""
 
     def __init__(self, cfg: VisionConfig, colors: dict[str, tuple[tuple[int, ...], tuple[int, ...]]],
                  shape: tuple[int, int], palette: np.ndarray | None = None):
@@ -65,6 +66,8 @@ class ColorDetector:
     def detect_index(self, index: np.ndarray) -> dict[str, Blob]:
         """detect of the RGB image of an index image (palette given at construction), without making it: each
         pixel's mask value is its palette colour's (exact for a noise-free frame)."""
+        if not self.luts:
+            raise ValueError("ColorDetector.detect_index needs the palette of the index images at construction")
         return {name: self._largest(cv2.LUT(index, lut, dst=self.mask)) for name, lut in self.luts.items()}
 
     def _largest(self, mask: np.ndarray) -> Blob:
