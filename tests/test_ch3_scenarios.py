@@ -55,7 +55,21 @@ def test_several_seeds_give_means_and_each_summary(lab_cmd, tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert [x["seed"] for x in s["seeds"]] == [0, 1] and all(k in s for k in KEYS)
     assert s["steps"] == pytest.approx(sum(x["steps"] for x in s["seeds"]) / 2)
+    rates = [x["success_rate_last100"] for x in s["seeds"]]
+    assert s["spread"]["success_rate_last100"]["sd"] == pytest.approx(abs(rates[0] - rates[1]) / 2 ** 0.5)
     assert (tmp_path / "fig3_6_success_states.png").exists() and (tmp_path / "seed-1" / "metrics.csv").exists()
+
+
+def test_spread_over_seeds_is_the_sample_sd_and_its_standard_error():
+    from lab.experiments.ch3 import _spread
+
+    seeds = [{"success_rate_last100": r, "n_states": n, "success_rate_all": 0.5, "success_rate_last20": None}
+             for r, n in ((0.6, 40), (0.8, 50), (0.7, 60))]
+    out = _spread(seeds)
+    assert out["success_rate_last100"]["sd"] == pytest.approx(0.1)  # sqrt(((-0.1)^2 + 0.1^2 + 0) / 2)
+    assert out["success_rate_last100"]["sem"] == pytest.approx(0.1 / 3 ** 0.5)
+    assert out["n_states"]["sd"] == pytest.approx(10.0) and out["success_rate_all"]["sd"] == 0.0
+    assert out["success_rate_last20"] == {"sd": None, "sem": None}  # no seed has a number
 
 
 def test_variants_and_ball_change_run(lab_cmd, tmp_path):

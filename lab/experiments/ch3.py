@@ -472,6 +472,7 @@ def _draw_projection(ax: Any, proj: Projection, agent: SegmentingLearner | None 
 def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
     """Means over seeds of the summary keys, and the figures as means with a band of one s.d."""
     out = _mean_dict(summaries)
+    out["spread"] = _spread(summaries)
     plt = pyplot()
     metrics = [_read_metrics(ctx.out / f"seed-{s['seed']}" / "metrics.csv") for s in summaries]
     if not metrics or not metrics[0]:
@@ -512,6 +513,20 @@ def _read_metrics(path: Path) -> list[dict[str, str]]:
         return []
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+SPREAD_KEYS = ("success_rate_last20", "success_rate_last100", "success_rate_all", "n_states")
+
+
+def _spread(summaries: list[dict]) -> dict[str, dict[str, float | None]]:
+    """How far the seeds' readings of the main keys scatter: sample s.d. over seeds and the standard error of
+    their mean (a mean of five last-100 rates is a noisy reading of a learner, README)."""
+    out: dict[str, dict[str, float | None]] = {}
+    for key in SPREAD_KEYS:
+        v = np.array([s[key] for s in summaries if isinstance(s.get(key), (int, float))], float)
+        sd = float(v.std(ddof=1)) if v.size > 1 else None
+        out[key] = {"sd": sd, "sem": sd / float(np.sqrt(v.size)) if sd is not None else None}
+    return out
 
 
 def _mean_dict(dicts: list[Any]) -> Any:
