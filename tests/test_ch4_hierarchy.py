@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from lab.learn.cq import Contribution
-from lab.learn.hierarchy import Clock, Hierarchy, HierarchyParams, TaskStrategy
+from lab.learn.hierarchy import Clock, Hierarchy, HierarchyParams, Segment, TaskStrategy
 from lab.learn.modules import LayerParams
 
 P = HierarchyParams(bottom=LayerParams(replay=0), higher=LayerParams(replay=0), pattern_floor=0.0,
@@ -258,3 +258,26 @@ def test_a_higher_module_does_not_command_an_unable_lower_module():
     assert j == 1
     j, _ = TaskStrategy.command(up, 0, p, g, np.array([False, True, False]))
     assert j == 0
+
+
+def test_with_commit_a_higher_module_keeps_control_while_the_action_it_commanded_runs():
+    """4.2.3 / 4.2.6 with ``commit``: the layer-1 module that took over at state 4 keeps control at state 1,
+    where bottom module 0 could handle the situation, until the action it commanded ends; then control
+    returns down. Without ``commit`` control returns down at once."""
+    for commit in (False, True):
+        h = stub_hierarchy()
+        s = TaskStrategy(P.handle_threshold, commit=commit)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        h.clocks[1].seg = Segment(np.array([2]), np.ones(1), dominant=2)  # layer 1's running action
+        d = s.decide(h)
+        assert d.active == (1, 0) and h.clocks[1].seg.command == 1 and h.clocks[1].seg.commander == 0
+        situate(h, 1)  # g of bottom module 0: 0.5, it can handle the situation
+        d = s.decide(h)
+        if commit:
+            assert d.active == (1, 0) and [e.activated for e in d.chain] == [False, True]
+        else:
+            assert d.active == (0, None)
+        h.clocks[1].seg = Segment(np.array([1]), np.ones(1), dominant=1)  # that action ended
+        d = s.decide(h)
+        assert d.active == (0, None) and [(e.layer, e.activated) for e in d.chain] == [(0, True)]

@@ -137,6 +137,9 @@ class Ch4Config:
                              "goal state activation after which it counts as unable until the robot's region "
                              "changes (the strategy escalates or commands another module; 0: never).", lo=0,
                              hi=100000)
+    commit: bool = param(True, "4.2.6: a higher module in control of the task keeps it while the action it "
+                         "commanded runs (the search for a module that can handle is redone when it ends); "
+                         "false: at every step.")
     epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
     reached: str = param("state", "When a target counts as reached: the situation's nearest representative state "
                          "is the target's ('state'), or the goal of the bottom module nearest the target "
@@ -188,7 +191,7 @@ class Ch4Agent:
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
-        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring

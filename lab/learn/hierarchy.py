@@ -407,12 +407,15 @@ class TaskStrategy:
     on seed 0 after 240,000 steps against the largest component of a* (50 of 50 reached): the largest
     component among lower modules with g >= 0.3 (28 of 50); Q times g, or Q, or Q times g among lower modules
     with g >= 0.3, always leaving out the dominant one (0 of 50 each). The search is redone every step, so
-    control returns down as soon as a lower module can handle the situation. A stall rule (``stall``, see
+    control returns down as soon as a lower module can handle the situation -- with ``commit`` (the
+    scenario's default) only once the higher action that the module in control commanded has ended (see
+    :meth:`_held`). A stall rule (``stall``, see
     :meth:`_watch_progress`) marks a bottom module that makes no progress as unable.
     """
 
-    def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01):
+    def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False):
         self.threshold = threshold
+        self.commit = commit  # a higher module in control keeps it while the action it commanded runs
         self.stall = stall  # steps without progress after which the active bottom module is unable (0: never)
         self.progress = progress  # the rise of its goal state activation that counts as progress
         self.target: Contribution | None = None
@@ -420,6 +423,7 @@ class TaskStrategy:
         self.unable: dict[int, set[int]] = {}  # layer -> ids of modules found unable in the current region
         self._region: int | None = None  # id of the dominant bottom module
         self._watch: tuple[int, float, int] | None = None  # (active bottom module id, best g, steps since)
+        self._hold: tuple[int, int] | None = None  # (layer, module id) that handled the task at the last step
         self.notes: list[str] = []  # what the stall rule did since the caller last emptied it (for events)
 
     def reset(self) -> None:
@@ -427,6 +431,7 @@ class TaskStrategy:
         self.unable = {}
         self._region = None
         self._watch = None
+        self._hold = None
 
     def _region_changed(self, h: Hierarchy) -> None:
         """The robot entered the region of another bottom module: every module may be able again."""
@@ -496,6 +501,7 @@ class TaskStrategy:
         cand: list[int] = []
         t = self.target
         handled = None
+        held = self._held(h)
         for k in range(L):
             layer = h.layers[k]
             if t is None or layer.n_modules == 0:
@@ -503,6 +509,10 @@ class TaskStrategy:
             m = self.nearest(layer, t)
             q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
             ok = q >= self.threshold and int(layer.ids[m]) not in self.unable.get(k, ())
+            if held is not None and k < held[0]:
+                ok = False  # the module in control of a running higher action keeps it
+            elif held is not None and k == held[0]:
+                m, q, ok = held[1], float(h.g[k][held[1]]) if h.g[k].size == layer.n_modules else 0.0, True
             cand.append(m)
             chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok))
             if ok:
@@ -540,5 +550,29 @@ class TaskStrategy:
             if active[0] is not None and h.state[0] is not None:
                 action = h.layers[0].policy(active[0], h.state[0])
                 self._watch_progress(h, int(h.layers[0].ids[active[0]]), float(h.g[0][active[0]]))
+        self._hold = None if handled is None else (handled, int(h.layers[handled].ids[cand[handled]]))
         self.last = Decision(tuple(chain), tuple(active), tuple(behavior), action)
         return self.last
+
+    def _held(self, h: Hierarchy) -> tuple[int, int] | None:
+        """With ``commit``: (layer, module index) of the higher module that handled the task at the last step,
+        if the action it commanded is still running (4.2.3: a higher action lasts until the higher layer's
+        state changes or the activated lower module reaches its goal, see :class:`Clock`), else None.
+
+        Our reading of "control returns down as soon as a lower module can handle the situation" (4.2.6):
+        at the end of the running higher action, as with any action. Searching anew at every step, the
+        robot of seed 3 (start 0) turned to and fro for 600 steps behind the goal: at the rear-left state
+        the layer-1 task module (g 0.36) commanded a module that turns right; directly behind its g was
+        0.23, the search escalated to the top, whose chain commanded a module that turns left."""
+        if not self.commit or self._hold is None:
+            return None
+        k, mid = self._hold
+        if k == 0 or k >= len(h.layers) or k >= len(h.clocks):
+            return None
+        seg = h.clocks[k].seg
+        m = h.layers[k].module_index(mid)
+        if m is None or seg is None or seg.command is None or seg.commander != mid:
+            return None
+        if mid in self.unable.get(k, ()):
+            return None
+        return k, m
