@@ -141,7 +141,7 @@ def activation_pattern(g: np.ndarray, floor: float = 0.0) -> Contribution | None
     if g.size == 0:
         return None
     top = g.max()
-    if top <= 0:
+    if top <= 1e-12:  # (a positive top below 1e-12 once left the pattern empty: seed 6 crashed)
         return None
     idx = np.flatnonzero(g >= max(floor * top, 1e-12))
     w = g[idx]
