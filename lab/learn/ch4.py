@@ -308,6 +308,7 @@ class Ch4Agent:
 
     def set_target(self, obs: dict[str, Centroid]) -> None:
         self.strategy.target = self.prepare_task(obs)
+        self.strategy.reset()  # nothing is held or known unable for the new target
         self.target_obs = dict(obs)
         self.events.append(f"step {self.step_count}: target set at "
                            + ", ".join(f"{k} ({c.x:.2f}, {c.y:.2f})" for k, c in obs.items() if c.seen))
@@ -347,6 +348,7 @@ class Ch4Agent:
         if isinstance(command, ClearTarget):
             self.h.release_task()
             self.strategy.target = None
+            self.strategy.reset()
             self.target_obs = None
             self.events.append(f"step {self.step_count}: target cleared")
             return True
