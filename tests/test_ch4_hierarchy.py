@@ -276,6 +276,7 @@ def test_with_commit_a_higher_module_keeps_control_while_the_action_it_commanded
         d = s.decide(h)
         if commit:
             assert d.active == (1, 0) and [e.activated for e in d.chain] == [False, True]
+            assert [e.held for e in d.chain] == [True, True] and d.chain[0].q >= P.handle_threshold
         else:
             assert d.active == (0, None)
         h.clocks[1].seg = Segment(np.array([1]), np.ones(1), dominant=1)  # that action ended

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from fake_learners import ch3_snapshot, hierarchy_snapshot
 
 from lab.errors import UserError
+from lab.learn.snapshots import Escalation
 from lab.sense.vision import Blob
 from lab.server import draw
 from lab.server.dashboard import format_target, parse_target
@@ -137,3 +140,15 @@ def test_clicks_on_a_camera_board_set_targets_and_on_the_floor_move_things(serve
     scene.floor_click = "place robot"
     scene._click(np.array([1.0, -3.0, 3.0]), np.array([0.0, 1.0, -1.0]) / np.sqrt(2))
     assert isinstance(sent[-1], MoveRobot) and sent[-1].x == pytest.approx(1.0)
+
+
+def test_hierarchy_view_says_when_a_higher_module_keeps_control(server):
+    """With the commitment of the strategy a layer whose module could handle the situation is passed over
+    while a higher module's commanded action runs; the view says so, and compares Q with the threshold."""
+    v = HierarchyView(server.gui)
+    snap = hierarchy_snapshot(active=1)
+    chain = (Escalation(0, 1, 0.6, 0.3, False, True), Escalation(1, 100, 0.2, 0.3, True, True))
+    v.update(dataclasses.replace(snap, strategy=chain))
+    assert "layer 0: module 1, Q 0.60 ≥ 0.30 → passed over (a higher module keeps control)" in v.strategy.content
+    assert "layer 1: module 100, Q 0.20 < 0.30 → **activated** (keeps control" in v.strategy.content
+    v.remove()

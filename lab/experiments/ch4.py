@@ -254,7 +254,7 @@ def _trace(agent: Ch4Agent, k: int) -> dict:
         active = None if d is None or d.active[j] is None else int(layer.ids[d.active[j]])
         layers.append({"ids": layer.ids.tolist(), "g": np.round(g, 4).tolist(), "active": active})
     chain = [] if d is None else [{"layer": e.layer, "module": e.module, "q": round(e.q, 4),
-                                   "activated": e.activated} for e in d.chain]
+                                   "activated": e.activated, "held": e.held} for e in d.chain]
     return {"step": k, "layers": layers, "chain": chain}
 
 

@@ -514,7 +514,7 @@ class TaskStrategy:
             elif held is not None and k == held[0]:
                 m, q, ok = held[1], float(h.g[k][held[1]]) if h.g[k].size == layer.n_modules else 0.0, True
             cand.append(m)
-            chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok))
+            chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok, held is not None))
             if ok:
                 handled = k
                 break
@@ -522,7 +522,7 @@ class TaskStrategy:
         if handled is None and cand:
             handled = len(cand) - 1
             e = chain[-1]
-            chain[-1] = Escalation(e.layer, e.module, e.q, e.threshold, True)
+            chain[-1] = Escalation(e.layer, e.module, e.q, e.threshold, True, e.held)
         active: list[int | None] = [None] * L
         behavior = [np.zeros(layer.n_modules) for layer in h.layers]
         action = None

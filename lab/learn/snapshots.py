@@ -113,6 +113,7 @@ class Escalation:
     q: float  # its Q (state value) at the current situation
     threshold: float
     activated: bool
+    held: bool = False  # decided by the commitment (a higher module keeps control), not by q vs threshold
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,17 @@ from collections import deque
 import numpy as np
 import viser
 
-from lab.learn.snapshots import HierarchySnapshot, LayerSnapshot
+from lab.learn.snapshots import Escalation, HierarchySnapshot, LayerSnapshot
 from lab.server.draw import bars_image, image_space_image, timeline_image
 
 TIMELINE = 240  # samples kept per layer (at the dashboard's rate)
+
+
+def _outcome(e: Escalation) -> str:
+    """What the strategy (4.2.6) decided at one layer, as the dashboard says it."""
+    if e.activated:
+        return "**activated** (keeps control: the action it commanded runs)" if e.held else "**activated**"
+    return "passed over (a higher module keeps control)" if e.held else "escalate"
 
 
 class _LayerPanel:
@@ -76,8 +83,7 @@ class HierarchyView:
                   "| --- | --- | --- | --- |\n" + "\n".join(rows))
         target = ", ".join(f"{k} ({x:.2f}, {y:.2f})" for k, (x, y) in (s.target or {}).items())
         chain = "\n".join(f"- layer {e.layer}: module {e.module}, Q {e.q:.2f} "
-                          f"{'≥' if e.activated else '<'} {e.threshold:.2f} → "
-                          f"{'**activated**' if e.activated else 'escalate'}" for e in s.strategy)
+                          f"{'≥' if e.q >= e.threshold else '<'} {e.threshold:.2f} → {_outcome(e)}" for e in s.strategy)
         self._set("strategy", self.strategy, f"**Target** {target or 'none'}  \n" + (chain or "(no strategy running)"))
         bottom_active = [s.layers[0].active] if s.layers and s.layers[0].active is not None else []
         for sp in s.spaces:
