@@ -75,6 +75,8 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _term)
+        # a process started in the background by a shell inherits SIGINT ignored: stop on it all the same
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while not done.wait(0.5):
             pass
