@@ -183,6 +183,8 @@ def test_setting_a_target_makes_the_strategy_activate_a_module(page, lab):
         assert len(lab.runtime.frame.learner.layers[0].module_ids) >= 1
         page.get_by_role("tab", name="Cameras").click()
         page.get_by_role("button", name="Use current view").click()
+        # the click reaches the loop as a queued command: step only once the target is set
+        lab.runtime.wait_for(lambda f: f.learner.target is not None, timeout=20)
         lab.runtime.call(StepOnce(2))
         f = lab.runtime.wait_for(lambda f: f.learner.target is not None and
                                  any(layer.active is not None for layer in f.learner.layers), timeout=20)
