@@ -506,13 +506,11 @@ class TaskStrategy:
             layer = h.layers[k]
             if t is None or layer.n_modules == 0:
                 break
-            m = self.nearest(layer, t)
+            m = held[1] if held is not None and k == held[0] else self.nearest(layer, t)
             q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
             ok = q >= self.threshold and int(layer.ids[m]) not in self.unable.get(k, ())
-            if held is not None and k < held[0]:
-                ok = False  # the module in control of a running higher action keeps it
-            elif held is not None and k == held[0]:
-                m, q, ok = held[1], float(h.g[k][held[1]]) if h.g[k].size == layer.n_modules else 0.0, True
+            if held is not None:  # the module in control of a running higher action keeps it
+                ok = k == held[0]
             cand.append(m)
             chain.append(Escalation(k, int(layer.ids[m]), q, self.threshold, ok, held is not None))
             if ok:
