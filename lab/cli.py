@@ -33,6 +33,27 @@ _positive_int = _int_at_least(1)
 _seed = _int_at_least(0)
 
 
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, 0 (any free one) to 65535."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 65535]")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
 def _seed_range(text: str) -> list[int]:
     try:
         if "-" in text:
@@ -81,13 +102,25 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--serve", action="store_true", help="measure the dashboard (a browser connected)")
     b.add_argument("--runs", type=_positive_int, default=1,
                    help="repeat the whole measurement and report each number's median (default 1)")
+    b.add_argument("--soak", type=_positive_float, metavar="MINUTES",
+                   help="run a scenario in fast mode with one page connected for MINUTES and report the "
+                        "process's RSS at the start, after 5 minutes and at the end")
+    b.add_argument("--clients", action="store_true",
+                   help="8 pages at once, then connect/disconnect cycles: tracebacks, the loop, RSS")
+    b.add_argument("--scenario", default=None, help="scenario of --soak (default ch3-shoot) or --clients")
 
     v = sub.add_parser("serve", help="serve the live dashboard on http://127.0.0.1:8080")
     v.add_argument("--scenario", default=None, help="the scenario to start with")
     v.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    v.add_argument("--port", type=_positive_int, default=8080, help="port (default 8080)")
+    v.add_argument("--port", type=_port, default=8080, help="port (default 8080; the next free one if busy)")
     v.add_argument("--record", type=Path, metavar="PATH.rrd", help="record the session with rerun")
     v.add_argument("--seed", type=_seed, default=None, help="seed of the session")
+    v.add_argument("--record-dir", type=Path, default=None, metavar="FOLDER",
+                   help="where recordings started from the page go (default runs/recordings)")
+    v.add_argument("--no-token", action="store_true",
+                   help="no access token in the URL (only on a machine whose every user you trust)")
+    v.add_argument("--allow-origin", action="append", default=[], metavar="http://HOST:PORT",
+                   help="also accept websocket connections from pages of this origin (repeatable)")
     return p
 
 
@@ -148,9 +181,14 @@ def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, rec
 def cmd_run(args: argparse.Namespace) -> int:
     from lab.config import load_scenario
     from lab.experiments import experiment
+    from lab.paths import output_folder, recording_target
 
     scenario = load_scenario(args.scenario, args.overrides)  # validates before any work starts
     module = experiment(scenario.scenario.kind)
+    if args.out is not None:
+        output_folder(args.out)
+    if args.record is not None:
+        args.record = recording_target(args.record)
     budget = getattr(module, "BUDGET", "steps")
     overrides = list(args.overrides)
     if args.steps is not None:
@@ -223,6 +261,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from lab.bench import median_of_runs
 
+    if args.soak is not None or args.clients:
+        from lab.server.bench import bench_clients, bench_soak
+
+        with contextlib.redirect_stdout(sys.stderr):
+            if args.soak is not None:
+                result = bench_soak(args.soak, args.scenario or "ch3-shoot")
+            else:
+                result = bench_clients(args.scenario or "random-walk")
+        print(json.dumps(result) if args.json else "\n".join(f"{k:32s} {v}" for k, v in result.items()))
+        return 0
     if args.serve:
         from lab.server.bench import bench_serve
 
@@ -247,7 +295,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from lab.server.app import serve
 
-    return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed)
+    return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed,
+                 record_dir=args.record_dir, token=not args.no_token, allow_origins=tuple(args.allow_origin))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

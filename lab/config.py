@@ -226,9 +226,11 @@ def resolve(name_or_path: str | Path) -> Path:
 
 def _read_toml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise UserError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise UserError(f"{path}: not UTF-8 text (byte {e.start}); a scenario file is UTF-8 TOML") from None
     except OSError as e:
         raise UserError(f"{path}: cannot read: {e.strerror}") from None
     for section, table in data.items():

@@ -61,3 +61,30 @@ def free_name(folder: Path, name: str) -> str:
         k += 1
         candidate = f"{p.stem}-{k}{p.suffix}"
     return candidate
+
+
+def recording_target(path: Path, flag: str = "--record") -> Path:
+    """A recording path the user typed on the command line: ``.rrd``, in an existing folder, not a folder,
+    not an existing file or link (a recording is never overwritten); a UserError naming the flag otherwise."""
+    path = Path(path).expanduser()
+    if path.suffix != ".rrd":
+        raise UserError(f"{flag} {path}: must end in .rrd")
+    if path.is_dir():
+        raise UserError(f"{flag} {path}: is a folder; give a file name ending in .rrd")
+    if not path.parent.is_dir():
+        raise UserError(f"{flag} {path}: folder {str(path.parent)!r} does not exist")
+    if os.path.lexists(path):
+        raise UserError(f"{flag} {path}: a file of that name already exists; recordings are never overwritten "
+                        f"(e.g. use {path.parent / free_name(path.parent, path.name)})")
+    return path
+
+
+def output_folder(path: Path, flag: str = "--out") -> Path:
+    """An output folder the user typed: an existing folder or a new one, never an existing file."""
+    path = Path(path).expanduser()
+    if os.path.lexists(path) and not path.is_dir():
+        raise UserError(f"{flag} {path}: is a file, not a folder")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise UserError(f"{flag} {path}: {parent} is a file, not a folder")
+    return path

@@ -11,11 +11,18 @@ Entity paths (rerun examples' style, hierarchical):
 * ``events``: text logs (trial end, split, module added / moved / deleted, escalation).
 
 Timelines: ``step`` (control steps), ``trial`` and ``sim_time`` (simulated seconds).
+
+A recording survives a crash: the file is created new (never over an existing file, never through a
+symlink: :func:`lab.paths.create_new`) and flushed at most every ``flush_s`` seconds (1 s) while it is
+written, so a session killed with SIGKILL loses at most the last second or two. Such a file has no footer:
+``RrdReader(path).stream()`` reads its chunks (``.store()`` needs the footer that :meth:`FileRecorder.close`
+writes).
 """
 
 from __future__ import annotations
 
 import math
+import time
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
@@ -25,6 +32,7 @@ import numpy as np
 import rerun as rr
 
 from lab.config import Scenario
+from lab.paths import create_new
 from lab.sim import Step
 from lab.world.field import build_field
 
@@ -71,11 +79,14 @@ class FileRecorder:
     :mod:`lab.experiments.base`. Images are JPEG-compressed and logged every ``image_every`` steps."""
 
     def __init__(self, path: str | Path, scenario: Scenario, *, image_every: int = 1, jpeg_quality: int = 75,
-                 application: str = "lab"):
-        self.path = Path(path)
+                 application: str = "lab", flush_s: float = 1.0):
+        self.path = create_new(Path(path))  # exclusive, no symlink followed: a UserError if it exists
         self.scenario = scenario
         self.image_every = max(1, int(image_every))
         self.jpeg_quality = jpeg_quality
+        self.flush_s = flush_s
+        self._flushed = time.monotonic()
+        self.flushes = 0
         self.rec = rr.RecordingStream(application, recording_id=str(uuid.uuid4()))
         self.rec.save(str(self.path))
         self._step = 0
@@ -133,6 +144,7 @@ class FileRecorder:
             self._percept(step, s.step % self.image_every == 0)
         if learner is not None:
             self._values(learner if isinstance(learner, Mapping) else learner_values(learner))
+        self.tick()
 
     def _percept(self, step: Step, images: bool) -> None:
         rec = self.rec
@@ -175,6 +187,16 @@ class FileRecorder:
 
     def event(self, text: str, level: str = "INFO") -> None:
         self.rec.log("events", rr.TextLog(text, level=level))
+        self.tick()
+
+    def tick(self) -> None:
+        """Flush to the file if ``flush_s`` has passed since the last flush (called every step, and by the
+        live loop while it waits): what a SIGKILL can lose is bounded by that period."""
+        now = time.monotonic()
+        if not self._closed and now - self._flushed >= self.flush_s:
+            self._flushed = now
+            self.rec.flush(timeout_sec=5.0)
+            self.flushes += 1
 
     def close(self) -> None:
         """Flush and close the file (the reader needs its footer)."""

@@ -37,6 +37,8 @@ from lab.world import commands as world_commands
 
 MODES = ("paused", "realtime", "fast")
 SPEED_RANGE = (0.05, 20.0)
+SEED_MAX = 2**32 - 1  # numpy's seeds and viser's number inputs both hold it
+HISTORY = 2000  # finished trials kept per session for the dashboard's plots (older ones are summarised)
 
 # -- commands ---------------------------------------------------------------------------------------------
 
@@ -120,7 +122,8 @@ class Notice:
 
 @dataclass(frozen=True)
 class TrialHistory:
-    """One entry per finished trial (arrays are copies)."""
+    """One entry per finished trial, the last :data:`HISTORY` of them (arrays are copies); ``total`` trials
+    finished in all, ``successes`` of them reached the goal."""
 
     trial: np.ndarray  # (n,) trial index
     success: np.ndarray  # (n,) 1 if the trial reached its goal ("goal" or "reached")
@@ -129,6 +132,8 @@ class TrialHistory:
     n_states: np.ndarray  # (n,) states of the learner at the trial's end (NaN if it has none)
     success_rate: np.ndarray  # (n,) moving average of success over the last `window` trials
     window: int
+    total: int = 0
+    successes: int = 0
 
 
 @dataclass(frozen=True)
@@ -189,7 +194,10 @@ class Session:
     trial: int = 0
     trial_step: int = 0
     reward_sum: float = 0.0
-    trials: list[tuple[int, int, int, float, float]] = field(default_factory=list)
+    # (trial, success, steps, reward, n_states, success rate) of the last HISTORY trials: a ring, not a log
+    trials: deque[tuple[int, int, int, float, float, float]] = field(default_factory=lambda: deque(maxlen=HISTORY))
+    recent: deque[int] = field(default_factory=deque)  # successes of the last `window` trials
+    successes: int = 0
 
 
 AgentFactory = Callable[[Scenario, Simulation, np.random.Generator], tuple[Agent, str]]
@@ -270,8 +278,9 @@ class Runtime:
         self.speed = self._check_speed(speed)
         self.publish_period = 1.0 / publish_hz
         self.window = window
-        self._trail = deque(maxlen=trail)
-        self._rewards = deque(maxlen=trail)
+        self._trail: deque[tuple[float, float]] = deque(maxlen=trail)
+        self._rewards: deque[float] = deque(maxlen=trail)
+        self._trial_history: TrialHistory | None = None  # rebuilt when a trial ends
         self._log: deque[LogEntry] = deque(maxlen=50)
         self._queue: queue.Queue[tuple[object, Future]] = queue.Queue()
         self._notice: Notice | None = None
@@ -343,6 +352,8 @@ class Runtime:
         while not self._stop.is_set():
             block = self.mode == "paused" and self._to_step == 0
             self._drain(timeout=0.05 if block else None)
+            if self.recorder is not None:
+                self.recorder.tick()  # flushed on a timer, also while paused
             changed = False
             now = time.perf_counter()
             stepped = 0
@@ -500,8 +511,14 @@ class Runtime:
         s = self.session
         s.agent.end_trial(st)
         learner = self._take_snapshot()
-        success = result in ("goal", "reached")
-        s.trials.append((s.trial, int(success), s.trial_step, s.reward_sum, n_states_of(learner)))
+        success = int(result in ("goal", "reached"))
+        s.recent.append(success)
+        if len(s.recent) > self.window:
+            s.recent.popleft()
+        s.successes += success
+        s.trials.append((s.trial, success, s.trial_step, s.reward_sum, n_states_of(learner),
+                         sum(s.recent) / len(s.recent)))
+        self._trial_history = None
         self._event(f"trial {s.trial} ended: {result or 'stopped'} after {s.trial_step} steps, "
                     f"reward {s.reward_sum:.2f}")
         s.trial += 1
@@ -552,6 +569,7 @@ class Runtime:
         self._session_no += 1
         self._trail.clear()
         self._rewards.clear()
+        self._trial_history = None
         self._prev_learner = None
         s.last = s.sim.reset()
         s.agent.begin_trial(s.last)
@@ -563,23 +581,31 @@ class Runtime:
         self._publish()
 
     def _load(self, c: LoadScenario) -> None:
-        if c.seed is not None and (not isinstance(c.seed, int) or isinstance(c.seed, bool) or c.seed < 0):
-            raise UserError(f"seed = {c.seed!r}: must be an integer >= 0")
+        if c.seed is not None and (not isinstance(c.seed, int) or isinstance(c.seed, bool)
+                                   or not 0 <= c.seed <= SEED_MAX):
+            v = repr(c.seed)
+            raise UserError(f"seed = {v if len(v) <= 30 else v[:27] + '...'}: must be an integer in [0, {SEED_MAX}]")
+        old = self.session
         s = build_session(c.name, c.seed, self.make_agent)  # a UserError leaves the running session as it is
+        stopped = ""
         if self.recorder is not None:
             self._close_recording()
-            self._say("recording stopped: the scenario changed", "info")
+            stopped = "; recording stopped"
         self._start_session(s)
+        lost = f"{old.trial} trials of learning on {old.scenario.name} (seed {old.seed})" if old.trial else \
+            f"the learner of {old.scenario.name} (seed {old.seed})"
+        self._say(f"loaded {s.scenario.name} (seed {s.seed}): the learner starts anew, {lost} discarded"
+                  f"{stopped}", "warning" if old.trial else "info")
 
     # -- recording ------------------------------------------------------------------------------------
     def _start_recording(self, path: str) -> None:
         if self.recorder is not None:
             raise UserError(f"record: already recording to {self.recorder.path}")
-        p = Path(str(path).strip()).expanduser()
+        p = Path(str(path).strip())  # a trusted path: the command line's, or one the dashboard built
         if p.suffix != ".rrd":
-            raise UserError(f"record: path {str(path)!r} must end in .rrd")
-        if not p.parent.exists():
-            raise UserError(f"record: folder {str(p.parent)!r} does not exist")
+            raise UserError(f"record: path {str(path)[:60]!r} must end in .rrd")
+        if not p.parent.is_dir():
+            raise UserError(f"record: folder {str(p.parent)[:60]!r} does not exist")
         if self._recorder_factory is not None:
             self.recorder = self._recorder_factory(str(p), self.session.scenario)
         else:
@@ -611,13 +637,13 @@ class Runtime:
             self._event(text, level.upper())
 
     def _history(self) -> TrialHistory:
-        t = np.array(self.session.trials, float).reshape(-1, 5)
-        success = t[:, 1]
-        w = self.window
-        c = np.concatenate([[0.0], np.cumsum(success)])
-        idx = np.arange(1, len(success) + 1)
-        rate = (c[idx] - c[np.maximum(idx - w, 0)]) / np.minimum(idx, w)
-        return TrialHistory(t[:, 0].astype(int), success, t[:, 2], t[:, 3], t[:, 4], rate, w)
+        """The trial history of the frame (built once per finished trial, from the bounded ring)."""
+        if self._trial_history is None:
+            s = self.session
+            t = np.array(s.trials, float).reshape(-1, 6)
+            self._trial_history = TrialHistory(t[:, 0].astype(int), t[:, 1], t[:, 2], t[:, 3], t[:, 4], t[:, 5],
+                                               self.window, s.trial, s.successes)
+        return self._trial_history
 
     def _publish(self) -> None:
         s = self.session

@@ -11,8 +11,11 @@ from pathlib import Path
 
 import viser
 
+from lab.errors import UserError
+from lab.paths import recording_target
 from lab.runtime import AgentFactory, Runtime, StartRecording, default_agent
 from lab.server.dashboard import Dashboard
+from lab.server.guard import Access, GuiChecks, MessageGuard, guarded_viser, origins, probe_port
 
 DEFAULT_SCENARIO = "random-walk"
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -27,11 +30,20 @@ class LabServer:
     dashboard: Dashboard
     host: str
     port: int
+    access: Access
+    guard: MessageGuard
+
+    @property
+    def base_url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else "::1" if self.host == "::" else self.host
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{self.port}"
 
     @property
     def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{host}:{self.port}"
+        """The page's URL with the session's token (Jupyter's style): the link to open."""
+        token = self.access.token
+        return f"{self.base_url}/?token={token}" if token else f"{self.base_url}/"
 
     def stop(self) -> None:
         """Stop the dashboard, then the loop (closing a recording), then the web server."""
@@ -42,30 +54,52 @@ class LabServer:
 
 def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
           seed: int | None = None, *, make_agent: AgentFactory = default_agent, mode: str = "realtime",
-          rate_hz: float = 15.0, record_dir: Path | None = None) -> LabServer:
-    """Build the runtime (validating the scenario first), start viser, the dashboard and the loop."""
+          rate_hz: float = 15.0, record_dir: Path | None = None, token: bool | str = True,
+          allow_origins: tuple[str, ...] = (), log=None) -> LabServer:
+    """Build the runtime (validating the scenario first), start viser (behind the access checks and the
+    message guard of :mod:`lab.server.guard`), the dashboard and the loop. ``token``: True for a fresh
+    random token, a string for that one, False for none (``--no-token``)."""
     # The loop thread is pure Python and CPU-bound; with the default 5 ms GIL switch interval every GIL
     # hand-back of the dashboard and viser threads (each numpy / OpenCV call) waits up to 5 ms behind it.
     sys.setswitchinterval(0.001)
+    if record is not None:
+        record = recording_target(Path(record))
+    port = probe_port(host, port)
     runtime = Runtime(scenario or DEFAULT_SCENARIO, seed, make_agent=make_agent, mode=mode)
     if record is not None:
         runtime.apply(StartRecording(str(record)))  # before the loop starts: same thread, no race
-    server = viser.ViserServer(host=host, port=port, label="lab", verbose=False)
-    dashboard = Dashboard(server, runtime, rate_hz=rate_hz, record_dir=record_dir)
+    access = Access(host, port, allow_origins=origins(allow_origins), log=log)
+    if token is False:
+        access.token = None
+    elif isinstance(token, str):
+        access.token = token
+    checks = GuiChecks()
+    guard = MessageGuard(checks)
+    server = guarded_viser(access, guard, label="lab", verbose=False)
+    # the dashboard's handles are built on viser's event loop thread, like everything it does later
+    dashboard = Dashboard.on_viser_thread(server, runtime, rate_hz=rate_hz, record_dir=record_dir, checks=checks)
     runtime.start()
     dashboard.start()
-    return LabServer(runtime, server, dashboard, host, server.get_port())
+    return LabServer(runtime, server, dashboard, host, server.get_port(), access, guard)
 
 
 def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
-          seed: int | None = None) -> int:
+          seed: int | None = None, *, record_dir: Path | None = None, token: bool = True,
+          allow_origins: tuple[str, ...] = ()) -> int:
     """Serve the dashboard until Ctrl-C (or SIGTERM); the recording is flushed and closed on the way out."""
     if host not in LOCAL_HOSTS:
-        sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address can control "
-                         f"the lab\n")
+        sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address and has the "
+                         f"token can control the lab{'' if token else ' (--no-token: anyone at all)'}\n")
+    if record_dir is not None and (record_dir.exists() and not record_dir.is_dir()):
+        raise UserError(f"--record-dir {record_dir}: is a file, not a folder")
     Path("runs").mkdir(exist_ok=True)
-    lab = start(scenario, host, port, record, seed)
-    if lab.port != port:
+
+    def log(line: str) -> None:
+        sys.stderr.write(line + "\n")
+
+    lab = start(scenario, host, port, record, seed, record_dir=record_dir, token=token,
+                allow_origins=allow_origins, log=log)
+    if lab.port != port and port != 0:
         sys.stderr.write(f"lab: port {port} is busy; using {lab.port}\n")
     print(f"lab: serving {lab.runtime.frame.scenario.name} at {lab.url}  (Ctrl-C stops)", flush=True)
     done = threading.Event()

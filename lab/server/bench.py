@@ -245,3 +245,184 @@ def _ball_moves(lab, page, clicks: int, out: dict) -> None:
     if loop:
         out["ball_command_to_world_ms_median"] = round(float(np.median(loop)) * 1e3, 2)
         out["ball_command_to_world_ms_max"] = round(float(np.max(loop)) * 1e3, 2)
+
+
+# -- soak and client churn (issue 14) --------------------------------------------------------------------------
+
+
+def rss_mib(pid: str = "self") -> float:
+    """Resident set size of a process (MiB), from /proc/PID/status."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _chromium_rss_mib() -> float:
+    total = 0.0
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            if b"chromium" in (d / "cmdline").read_bytes():
+                total += rss_mib(d.name)
+        except (OSError, ValueError):
+            pass
+    return total
+
+
+class _TracebackCounter:
+    """Counts tracebacks written to stderr while it is installed (viser, asyncio and our threads print there)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.first = ""
+
+    def __enter__(self) -> _TracebackCounter:
+        import sys
+
+        self._stderr = sys.stderr
+        counter = self
+
+        class Tee:
+            def write(self, text: str) -> int:
+                if "Traceback (most recent call last)" in text:
+                    counter.count += 1
+                if counter.count and len(counter.first) < 2000:
+                    counter.first += text
+                return counter._stderr.write(text)
+
+            def flush(self) -> None:
+                counter._stderr.flush()
+
+            def __getattr__(self, name: str):
+                return getattr(counter._stderr, name)
+
+        sys.stderr = Tee()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import sys
+
+        sys.stderr = self._stderr
+
+
+def _open_lab_page(browser, url: str, timeout_ms: int = 120000):
+    import re
+
+    page = browser.new_page(viewport={"width": 1024, "height": 700})
+    page.goto(url, timeout=timeout_ms)
+    page.get_by_text(re.compile(r"step \d+ · trial \d+")).first.wait_for(timeout=timeout_ms)
+    return page
+
+
+def bench_soak(minutes: float, scenario: str = "ch3-shoot", seed: int = 0, sample_s: float = 30.0,
+               out_dir: Path | None = Path("runs") / "bench") -> dict:
+    """`lab bench --soak MINUTES`: the scenario in fast mode with one chromium page connected; the RSS of
+    this process (loop, learner, dashboard, viser) at the start, after 5 minutes and at the end."""
+    import gc
+    import json
+    import sys
+
+    from playwright.sync_api import sync_playwright
+
+    from lab.server.app import start
+    from lab.server.browser import launch
+
+    lab = start(scenario, port=0, seed=seed, mode="fast")
+    check_min = 5.0 if minutes > 5.0 else minutes / 2
+    samples: list[dict] = []
+    out: dict = {"scenario": scenario, "seed": seed, "minutes": minutes}
+    try:
+        with sync_playwright() as p, _TracebackCounter() as tb:
+            browser = launch(p)
+            page = _open_lab_page(browser, lab.url)
+            t0 = time.monotonic()
+            end = t0 + minutes * 60
+            nxt = t0
+            while True:
+                now = time.monotonic()
+                if now >= nxt or now >= end:
+                    gc.collect()
+                    f = lab.runtime.frame
+                    samples.append({"t_min": round((now - t0) / 60, 3), "rss_mib": round(rss_mib(), 2),
+                                    "chromium_rss_mib": round(_chromium_rss_mib(), 1), "step": f.step,
+                                    "trial": f.trial, "load_1min": round(os.getloadavg()[0], 2)})
+                    s = samples[-1]
+                    sys.stderr.write(f"soak {s['t_min']:6.2f} min  rss {s['rss_mib']:8.2f} MiB  trial {s['trial']}"
+                                     f"  step {s['step']}  load {s['load_1min']}\n")
+                    nxt += sample_s
+                    if now >= end:
+                        break
+                time.sleep(max(0.0, min(nxt, end) - time.monotonic()))
+            alive = page.get_by_text("step").first.is_visible()
+            browser.close()
+        first = samples[0]
+        at = min(samples, key=lambda s: abs(s["t_min"] - check_min))
+        last = samples[-1]
+        out.update({
+            "rss_start_mib": first["rss_mib"], "checkpoint_min": at["t_min"], "rss_checkpoint_mib": at["rss_mib"],
+            "rss_end_mib": last["rss_mib"],
+            "growth_checkpoint_to_end_pct": round(100 * (last["rss_mib"] - at["rss_mib"]) / at["rss_mib"], 2),
+            "trials": last["trial"], "steps": last["step"],
+            "steps_per_s": round((last["step"] - first["step"]) / max((last["t_min"] - first["t_min"]) * 60, 1e-9),
+                                 1),
+            "chromium_rss_start_mib": first["chromium_rss_mib"], "chromium_rss_end_mib": last["chromium_rss_mib"],
+            "tracebacks": tb.count, "page_alive": bool(alive), "messages_refused": lab.guard.refused,
+            "load_1min_mean": round(float(np.mean([s["load_1min"] for s in samples])), 2),
+            "target": "RSS growth from minute 5 to the end < 5 %"})
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            path = out_dir / f"soak-{scenario}-{minutes:g}min.json"
+            path.write_text(json.dumps({**out, "samples": samples}, indent=1))
+            out["samples_file"] = str(path)
+    finally:
+        lab.stop()
+    return out
+
+
+def bench_clients(scenario: str = "random-walk", pages: int = 8, cycles: int = 100, seed: int = 0) -> dict:
+    """`lab bench --clients`: ``pages`` chromium pages at once, then ``cycles`` page connect / disconnect
+    cycles; tracebacks printed, whether the loop still steps, and this process's RSS before and after."""
+    import gc
+
+    from playwright.sync_api import sync_playwright
+
+    from lab.server.app import start
+    from lab.server.browser import launch
+
+    lab = start(scenario, port=0, seed=seed, mode="fast")
+    out: dict = {"scenario": scenario, "pages_at_once": pages, "cycles": cycles}
+    try:
+        with sync_playwright() as p, _TracebackCounter() as tb:
+            browser = launch(p)
+            _open_lab_page(browser, lab.url).close()  # warm: the first connection's one-time allocations
+            time.sleep(3.0)
+            gc.collect()
+            rss0 = rss_mib()
+            t0 = time.monotonic()
+            opened = [_open_lab_page(browser, lab.url) for _ in range(pages)]
+            out["clients_connected_at_once"] = len(lab.server.get_clients())
+            out["rss_with_pages_mib"] = round(rss_mib(), 2)
+            for pg in opened:
+                pg.close()
+            out["pages_at_once_s"] = round(time.monotonic() - t0, 1)
+            t1 = time.monotonic()
+            for _ in range(cycles):
+                _open_lab_page(browser, lab.url).close()
+            out["cycles_s"] = round(time.monotonic() - t1, 1)
+            browser.close()
+            time.sleep(3.0)
+            gc.collect()
+            rss1 = rss_mib()
+            n = lab.runtime.frame.step
+            time.sleep(2.0)
+            out.update({"rss_before_mib": round(rss0, 2), "rss_after_mib": round(rss1, 2),
+                        "rss_change_pct": round(100 * (rss1 - rss0) / rss0, 2),
+                        "loop_alive": lab.runtime.frame.step > n,
+                        "clients_left": len(lab.server.get_clients()), "tracebacks": tb.count,
+                        "load_1min": round(os.getloadavg()[0], 2),
+                        "target": "no traceback, loop alive, RSS back within 5 %"})
+            if tb.count:
+                out["first_traceback"] = tb.first[:500]
+    finally:
+        lab.stop()
+    return out

@@ -1,17 +1,26 @@
 """The dashboard: viser GUI panels and the 3D field over one :class:`~lab.runtime.Runtime`.
 
-The GUI is shared (``server.gui``, ``server.scene``), so every browser sees the same lab. Callbacks, which
-viser runs on a thread pool, only build command objects and :meth:`Runtime.submit` them; a refused command
-comes back as a notification to the page that sent it and as the status line's notice for all pages. One
-refresh thread reads the runtime's latest frame at ``rate_hz`` and updates the handles inside
-``server.atomic()``: the loop never waits for the dashboard.
+The GUI is shared (``server.gui``, ``server.scene``), so every browser sees the same lab. Callbacks only build
+command objects and :meth:`Runtime.submit` them; a refused command comes back as a notification to the page
+that sent it and as the status line's notice for all pages, and the field shows the value in force again.
+Values from a page are checked before viser stores them (:mod:`lab.server.guard`).
+
+Threads: viser 1.1.1 wakes its asyncio event loop from whatever thread queues a message, calling
+``asyncio.Event.set()`` off the loop thread (``AsyncMessageBuffer.push``); racing the loop, that raised
+``deque mutated during iteration``. The only thread on which touching viser's handles is safe is viser's
+event loop thread itself (where its ``async def`` callbacks run), so every GUI and scene change here runs
+there: the callbacks are ``async``, the refresh thread hands each frame's refresh to the loop
+(:meth:`_call`), and results of the simulation loop come back through :meth:`_post`. The refresh thread
+reads the runtime's latest frame at ``rate_hz``: the simulation loop never waits for the dashboard.
 """
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
-from collections.abc import Mapping
+import traceback
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -24,6 +33,7 @@ from lab import agent as ac
 from lab.config import scenario_files
 from lab.errors import UserError
 from lab.learn.snapshots import HierarchySnapshot
+from lab.paths import free_name, inside, plain_name
 from lab.runtime import (
     Frame,
     LoadScenario,
@@ -40,6 +50,7 @@ from lab.runtime import (
 from lab.sense.senses import SetCameraNoise
 from lab.server.draw import annotate
 from lab.server.field3d import FieldScene
+from lab.server.guard import SEED_MAX, GuiChecks, check_integer
 from lab.server.views import view_for
 from lab.world import commands as wc
 
@@ -72,14 +83,31 @@ def format_target(target: Mapping[str, tuple[float, float]] | None) -> str:
     return "; ".join(f"{k}: {x:.2f}, {y:.2f}" for k, (x, y) in (target or {}).items())
 
 
+def default_recording_name() -> str:
+    return f"session-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
+
+
+def _on_loop(fn: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """A viser callback that runs on viser's event loop thread (viser runs ``async def`` callbacks there)."""
+
+    async def callback(event: Any) -> None:
+        fn(event)
+
+    return callback
+
+
 class Dashboard:
     """All panels of the page; :meth:`refresh` pushes one frame to them."""
 
     def __init__(self, server: viser.ViserServer, runtime: Runtime, rate_hz: float = 15.0,
-                 record_dir: Path | None = None):
+                 record_dir: Path | None = None, checks: GuiChecks | None = None):
         self.server, self.runtime = server, runtime
+        self.loop: asyncio.AbstractEventLoop = server._event_loop
+        self.checks = checks or GuiChecks()
         self.period = 1.0 / rate_hz
-        self.record_dir = record_dir or Path("runs")
+        self.record_dir = Path(record_dir) if record_dir is not None else Path("runs") / "recordings"
+        self._in_force: dict[str, Any] = {}  # input uuid -> the value the loop accepted (shown after a refusal)
+        self._loading: str | None = None  # "loading scenario ..." while a LoadScenario is on its way
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._serial = -1
@@ -98,23 +126,29 @@ class Dashboard:
         self.notice = gui.add_markdown("")
         self.run_buttons = gui.add_button_group("Run", ("Play", "Pause", "Step", "Reset"),
                                                 hint="Play / Pause the loop, one control Step, Reset = new trial")
-        self.run_buttons.on_click(self._on_run_button)
+        self.run_buttons.on_click(_on_loop(self._on_run_button))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
             names = [p.stem for p in scenario_files()]
             if f.scenario.name not in names:
                 names.append(f.scenario.name)
+            self.scenario_names = tuple(names)
             self.scenario = gui.add_dropdown("Scenario", tuple(names), initial_value=f.scenario.name,
-                                             hint="Rebuilds the world and the agent")
-            self.scenario.on_update(self._on_scenario)
-            self.seed = gui.add_number("Seed", f.seed, step=1, hint="Seed of the world and the agent; "
-                                       "changing it restarts the scenario")
-            self.seed.on_update(self._on_seed)
+                                             hint="Rebuilds the world and the agent (what was learned is "
+                                                  "discarded)")
+            self.scenario.on_update(_on_loop(self._on_scenario))
+            self.seed = gui.add_number("Seed", f.seed, step=1, min=0, max=SEED_MAX,
+                                       hint="Seed of the world and the agent; changing it restarts the scenario "
+                                            "(what was learned is discarded)")
+            self.checks.expect(self.seed, lambda v: check_integer(v, "Seed", 0, SEED_MAX))
+            self.seed.on_update(_on_loop(self._on_seed))
             self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value=self._speed_name(f))
-            self.speed.on_update(lambda e: self._send(SetSpeed(SPEEDS[self.speed.value]), e))
-            self.exploration = gui.add_number("Exploration rate", 0.1, step=0.05,
+            self.speed.on_update(_on_loop(lambda e: self._send(SetSpeed(SPEEDS[self.speed.value]), e,
+                                                               (self.speed,))))
+            self.exploration = gui.add_number("Exploration rate", 0.1, step=0.05, min=0.0, max=1.0,
                                               hint="Probability of a random action (learners only), in [0, 1]")
-            self.exploration.on_update(lambda e: self._send(ac.SetExploration(float(self.exploration.value)), e))
+            self.exploration.on_update(_on_loop(lambda e: self._send(
+                ac.SetExploration(float(self.exploration.value)), e, (self.exploration,))))
             self.events = gui.add_markdown("")
         with tabs.add_tab("Cameras", viser.Icon.CAMERA):
             self.images: dict[str, tuple[viser.GuiImageHandle, viser.GuiImageHandle]] = {}
@@ -125,7 +159,7 @@ class Dashboard:
             self.target_text = gui.add_text("Target centroids", "perspective/goal: 0.50, 0.40",
                                             hint="camera/object: x, y; ... with x, y in [0, 1] (x right, y down)")
             self.target_buttons = gui.add_button_group("Target actions", ("Set target", "Use current view", "Clear"))
-            self.target_buttons.on_click(self._on_target_button)
+            self.target_buttons.on_click(_on_loop(self._on_target_button))
         with tabs.add_tab("Learning", viser.Icon.CHART_LINE):
             self.counters = gui.add_markdown("")
             self.plot_success = gui.add_uplot(
@@ -147,29 +181,79 @@ class Dashboard:
             sc = f.scenario
             self.floor_click = gui.add_dropdown("Floor click", ("place ball", "place robot", "nothing"),
                                                 initial_value="place ball")
-            self.floor_click.on_update(lambda _: setattr(self.field, "floor_click", self.floor_click.value))
-            self.diameter = gui.add_number("Ball diameter (m)", sc.ball.diameter, step=0.01)
-            self.diameter.on_update(lambda e: self._send(wc.SetBallDiameter(float(self.diameter.value)), e))
-            self.friction = gui.add_number("Rolling friction", sc.ball.rolling_friction, step=0.01)
-            self.friction.on_update(lambda e: self._send(wc.SetFriction(float(self.friction.value)), e))
-            self.pixel_noise = gui.add_number("Camera noise (grey levels)", sc.noise.pixel_sigma, step=1.0)
-            self.miss = gui.add_number("Missed detections (probability)", sc.noise.miss_prob, step=0.05)
+            self.floor_click.on_update(_on_loop(lambda _: setattr(self.field, "floor_click",
+                                                                  self.floor_click.value)))
+            self.diameter = gui.add_number("Ball diameter (m)", float(sc.ball.diameter), step=0.01)
+            self.diameter.on_update(_on_loop(lambda e: self._send(wc.SetBallDiameter(float(self.diameter.value)),
+                                                                  e, (self.diameter,))))
+            self.friction = gui.add_number("Rolling friction", float(sc.ball.rolling_friction), step=0.01)
+            self.friction.on_update(_on_loop(lambda e: self._send(wc.SetFriction(float(self.friction.value)), e,
+                                                                  (self.friction,))))
+            self.pixel_noise = gui.add_number("Camera noise (grey levels)", float(sc.noise.pixel_sigma), step=1.0)
+            self.miss = gui.add_number("Missed detections (probability)", float(sc.noise.miss_prob), step=0.05)
             for h in (self.pixel_noise, self.miss):
-                h.on_update(lambda e: self._send(SetCameraNoise(float(self.pixel_noise.value),
-                                                                float(self.miss.value)), e))
-            self.motor_noise = gui.add_number("Motor noise (relative)", sc.noise.motor_sigma, step=0.05)
-            self.motor_noise.on_update(lambda e: self._send(wc.SetMotorNoise(float(self.motor_noise.value)), e))
+                h.on_update(_on_loop(lambda e: self._send(SetCameraNoise(float(self.pixel_noise.value),
+                                                                         float(self.miss.value)), e,
+                                                          (self.pixel_noise, self.miss))))
+            self.motor_noise = gui.add_number("Motor noise (relative)", float(sc.noise.motor_sigma), step=0.05)
+            self.motor_noise.on_update(_on_loop(lambda e: self._send(
+                wc.SetMotorNoise(float(self.motor_noise.value)), e, (self.motor_noise,))))
             gui.add_markdown("Drag the ball's or the robot's gizmo in the 3D view (the robot's ring turns it), "
                              "or click the floor. Changes apply at the next control step.")
         with tabs.add_tab("Record", viser.Icon.DEVICE_FLOPPY):
-            default = self.record_dir / f"session-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
-            self.record_path = gui.add_text("Recording file", str(default),
-                                            hint="a path ending in .rrd, in an existing folder")
+            self.record_path = gui.add_text("Recording name", default_recording_name(),
+                                            hint=f"a file name ending in .rrd (no folders), saved in "
+                                                 f"{self.record_dir}/; an existing file is never overwritten")
             self.record_buttons = gui.add_button_group("Recording", ("Start", "Stop"))
-            self.record_buttons.on_click(self._on_record_button)
+            self.record_buttons.on_click(_on_loop(self._on_record_button))
             self.record_info = gui.add_markdown("not recording")
-        self.field = FieldScene(server, self.runtime.submit, self._on_board_click)
+        self.field = FieldScene(server, self.runtime.submit, lambda cam, xy: self._post(self._on_board_click, cam,
+                                                                                       xy))
+        for h in (self.scenario, self.seed, self.speed, self.exploration, self.diameter, self.friction,
+                  self.pixel_noise, self.miss, self.motor_noise):
+            self._in_force[h._impl.uuid] = h.value
         self.refresh(force=True)
+
+    @classmethod
+    def on_viser_thread(cls, server: viser.ViserServer, runtime: Runtime, **kwargs: Any) -> Dashboard:
+        """Build the dashboard on viser's event loop thread (a page may connect while the handles are made)."""
+
+        async def build() -> Dashboard:
+            return cls(server, runtime, **kwargs)
+
+        return asyncio.run_coroutine_threadsafe(build(), server._event_loop).result(timeout=120.0)
+
+    # -- viser's event loop thread ----------------------------------------------------------------------------
+    def _post(self, fn: Callable[..., Any], *args: Any) -> None:
+        """Run ``fn(*args)`` on viser's event loop thread (at once if already there)."""
+        if self._on_viser_thread():
+            fn(*args)
+            return
+        try:
+            self.loop.call_soon_threadsafe(self._guarded, fn, *args)
+        except RuntimeError:  # the loop is closed: the server stopped
+            pass
+
+    def _on_viser_thread(self) -> bool:
+        try:
+            return asyncio.get_running_loop() is self.loop
+        except RuntimeError:
+            return False
+
+    @staticmethod
+    def _guarded(fn: Callable[..., Any], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception:  # a page that left, a removed handle: the dashboard goes on
+            traceback.print_exc()
+
+    def _call(self, fn: Callable[[], Any]) -> Future:
+        """``fn()`` on viser's event loop thread; a future of its result (for the refresh thread)."""
+
+        async def run() -> Any:
+            return fn()
+
+        return asyncio.run_coroutine_threadsafe(run(), self.loop)
 
     # -- thread ---------------------------------------------------------------------------------------------
     def start(self) -> Dashboard:
@@ -186,31 +270,49 @@ class Dashboard:
         while not self._stop.is_set():
             t0 = time.perf_counter()
             try:
-                self.refresh()
-            except Exception:  # the page must keep going whatever one frame did
-                import traceback
-
+                self._call(self.refresh).result(timeout=30.0)
+            except RuntimeError:  # the event loop is closed: the server stopped
+                if self.loop.is_closed():
+                    return
                 traceback.print_exc()
+            except Exception:  # the page must keep going whatever one frame did
+                if not self._stop.is_set():
+                    traceback.print_exc()
             self._stop.wait(max(0.0, self.period - (time.perf_counter() - t0)))
 
     # -- input ----------------------------------------------------------------------------------------------
-    def _send(self, command: object, event: Any = None) -> Future | None:
+    def _send(self, command: object, event: Any = None, inputs: tuple = (),
+              then: Callable[[BaseException | None], None] | None = None) -> Future | None:
+        """Submit a command; when the loop has answered: a refusal goes to the page that sent it, and
+        ``inputs`` show the value in force again (or keep the new one as in force); ``then(error)`` runs on
+        viser's thread."""
         client = getattr(event, "client", None)
         if event is not None and client is None:  # a value the dashboard itself set (viser calls back)
             return None
+        values = {h._impl.uuid: h.value for h in inputs}
         fut = self.runtime.submit(command)
-        if client is not None:
-            def done(f: Future) -> None:
-                e = f.exception()
-                if e is not None:
-                    try:
-                        client.add_notification("Refused" if isinstance(e, UserError) else "Error", str(e),
-                                                color="red", auto_close_seconds=8.0)
-                    except Exception:  # the page may have gone
-                        pass
 
-            fut.add_done_callback(done)
+        def answered(e: BaseException | None) -> None:
+            if e is None:
+                self._in_force.update(values)
+            else:
+                for h in inputs:
+                    if h._impl.uuid in self._in_force and h.value != self._in_force[h._impl.uuid]:
+                        h.value = self._in_force[h._impl.uuid]
+                if client is not None:
+                    self._tell(client, "Refused" if isinstance(e, UserError) else "Error", str(e))
+            if then is not None:
+                then(e)
+
+        fut.add_done_callback(lambda f: self._post(answered, f.exception()))
         return fut
+
+    @staticmethod
+    def _tell(client: Any, title: str, text: str, color: str = "red") -> None:
+        try:
+            client.add_notification(title, text, color=color, auto_close_seconds=8.0)
+        except Exception:  # the page may have gone
+            pass
 
     def _on_run_button(self, event: Any) -> None:
         v = self.run_buttons.value
@@ -219,17 +321,48 @@ class Dashboard:
             self._send(cmd, event)
 
     def _on_scenario(self, event: Any) -> None:
-        if self.scenario.value != self.runtime.frame.scenario.name:
-            self._send(LoadScenario(self.scenario.value, self._seed_value()), event)
+        name = self.scenario.value
+        if name not in self.scenario_names:  # the guard lets only the picker's names through; twice is safer
+            return
+        if name != self.runtime.frame.scenario.name:
+            self._load(name, self._seed_value(), event, (self.scenario,))
 
-    def _seed_value(self) -> int | None:
-        v = self.seed.value
-        return int(v) if float(v).is_integer() else v  # a non-integer is refused by the loop
+    def _seed_value(self) -> int:
+        return int(self.seed.value)  # checked by the guard: an integer in [0, 2^32 - 1]
 
     def _on_seed(self, event: Any) -> None:
         v = self._seed_value()
         if v != self.runtime.frame.seed:
-            self._send(LoadScenario(self.runtime.frame.scenario.name, v), event)
+            self._load(self.runtime.frame.scenario.name, v, event, (self.seed,))
+
+    def _load(self, name: str, seed: int, event: Any, inputs: tuple) -> None:
+        """Say at once, to every page, that the scenario is loading and that what was learned is discarded."""
+        f = self.runtime.frame
+        lost = f"{f.trial} trials of learning" if f.trial else "what was learned"
+        text = f"loading scenario {name} (seed {seed})... {lost} of {f.scenario.name} is discarded"
+        self._loading = f"⏳ {text}"
+        self._md(self.notice, self._loading)
+        client = getattr(event, "client", None)
+        note = None
+        if client is not None:
+            try:
+                note = client.add_notification("Loading", text, loading=True, with_close_button=False)
+            except Exception:
+                note = None
+
+        def done(e: BaseException | None) -> None:
+            self._loading = None
+            self._texts.pop(id(self.notice), None)  # the next refresh shows the loop's notice again
+            if note is not None:
+                try:
+                    note.remove()
+                except Exception:
+                    pass
+            if e is None and client is not None:
+                self._tell(client, "Loaded", f"scenario {name} (seed {seed}): the learner starts anew", "blue")
+            self.refresh(force=True)
+
+        self._send(LoadScenario(name, seed), event, inputs, then=done)
 
     def _on_target_button(self, event: Any) -> None:
         v = self.target_buttons.value
@@ -249,7 +382,7 @@ class Dashboard:
     def _notify(self, event: Any, e: Exception) -> None:
         client = getattr(event, "client", None)
         if client is not None:
-            client.add_notification("Refused", str(e), color="red", auto_close_seconds=8.0)
+            self._tell(client, "Refused", str(e))
 
     def _on_board_click(self, camera: str, xy: tuple[float, float]) -> None:
         f = self.runtime.frame
@@ -260,9 +393,22 @@ class Dashboard:
 
     def _on_record_button(self, event: Any) -> None:
         if self.record_buttons.value == "Start":
-            self._send(StartRecording(self.record_path.value), event)
+            try:
+                name = plain_name(self.record_path.value, ".rrd", "recording name")
+                path = inside(self.record_dir, name)
+                if path.exists() or path.is_symlink():
+                    raise UserError(f"{name}: a file of that name already exists in {self.record_dir}; it is "
+                                    f"never overwritten: pick another name (e.g. {free_name(self.record_dir, name)})")
+            except UserError as e:
+                self._notify(event, e)
+                return
+            self._send(StartRecording(str(path)), event)
         else:
-            self._send(StopRecording(), event)
+            def next_name(e: BaseException | None) -> None:
+                if e is None:
+                    self.record_path.value = free_name(self.record_dir, default_recording_name())
+
+            self._send(StopRecording(), event, then=next_name)
 
     # -- output ---------------------------------------------------------------------------------------------
     def _md(self, handle: viser.GuiMarkdownHandle, text: str) -> None:
@@ -324,7 +470,10 @@ class Dashboard:
         for handle, value in ((self.diameter, sc.ball.diameter), (self.friction, sc.ball.rolling_friction),
                               (self.pixel_noise, sc.noise.pixel_sigma), (self.miss, sc.noise.miss_prob),
                               (self.motor_noise, sc.noise.motor_sigma)):
-            handle.value = value
+            handle.value = float(value)
+        for h in (self.scenario, self.seed, self.diameter, self.friction, self.pixel_noise, self.miss,
+                  self.motor_noise):
+            self._in_force[h._impl.uuid] = h.value
         self.plot_reward.scales = self._reward_scales(f)
         self._img_step = (-1, -1)
         self._hist_len = -1
@@ -340,7 +489,7 @@ class Dashboard:
                               f"agent {f.agent_name}")
         n = f.notice
         icon = {"info": "ℹ️", "warning": "⚠️", "error": "⛔"}
-        self._md(self.notice, f"{icon.get(n.level, '')} {n.text}" if n else "")
+        self._md(self.notice, self._loading or (f"{icon.get(n.level, '')} {n.text}" if n else ""))
         lines = [f"- {e.step} · trial {e.trial}: {e.text}" for e in reversed(f.log[-10:])]
         self._md(self.events, "**Events** (newest first)  \n" + "\n".join(lines))
         r = f.recording
@@ -412,3 +561,4 @@ class Dashboard:
         eps = getattr(f.learner, "epsilon", None)
         if isinstance(eps, float) and eps != self.exploration.value:
             self.exploration.value = eps
+            self._in_force[self.exploration._impl.uuid] = eps

@@ -46,6 +46,9 @@ class _LayerPanel:
         self.goal.image = bars_image(layer.goal_activation, labels, hi)
         self.behavior.image = bars_image(layer.behavior_activation, labels, hi)
         self.history.append(dict(zip(ids, np.asarray(layer.behavior_activation, float).tolist(), strict=False)))
+        if len(self.ids) > 2 * len(ids) + 16:  # modules deleted long ago leave the timeline (bounded rows)
+            alive = set().union(*self.history)
+            self.ids = [i for i in self.ids if i in alive]
         h = np.array([[row.get(i, np.nan) for i in self.ids] for row in self.history], float)
         self.timeline.image = timeline_image(h)
 
