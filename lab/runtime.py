@@ -595,7 +595,7 @@ class Runtime:
         lost = f"{old.trial} trials of learning on {old.scenario.name} (seed {old.seed})" if old.trial else \
             f"the learner of {old.scenario.name} (seed {old.seed})"
         self._say(f"loaded {s.scenario.name} (seed {s.seed}): the learner starts anew, {lost} discarded"
-                  f"{stopped}", "warning" if old.trial else "info")
+                  f"{stopped}" + (f"; {s.note}" if s.note else ""), "warning" if old.trial else "info")
 
     # -- recording ------------------------------------------------------------------------------------
     def _start_recording(self, path: str) -> None:

@@ -23,10 +23,10 @@ STEP = re.compile(r"step (\d+) · trial (\d+)")
 
 
 @pytest.fixture(scope="module")
-def lab():
+def lab(tmp_path_factory):
     from lab.server.app import start
 
-    server = start("random-walk", port=0, seed=0, rate_hz=5.0)
+    server = start("random-walk", port=0, seed=0, rate_hz=5.0, record_dir=tmp_path_factory.mktemp("recordings"))
     yield server
     server.stop()
 
@@ -127,13 +127,13 @@ def test_clicking_the_floor_and_dragging_the_gizmo_move_the_worlds_ball(page, la
                          and abs(f.last.snapshot.ball[1] - ball[1]) < 0.15, timeout=15)
 
 
-def test_recording_starts_and_stops_from_the_page(page, lab, tmp_path):
+def test_recording_starts_and_stops_from_the_page(page, lab):
     from rerun.chunk import RrdReader
 
     page.get_by_role("tab", name="Record").click()
-    path = tmp_path / "page.rrd"
-    row = page.locator("label:text-is('Recording file')").locator("xpath=../../..")
-    row.locator("input, textarea").first.fill(str(path))
+    path = lab.dashboard.record_dir / "page.rrd"  # the page gives a name; the file goes into --record-dir
+    row = page.locator("label:text-is('Recording name')").locator("xpath=../../..")
+    row.locator("input, textarea").first.fill("page.rrd")
     page.get_by_role("button", name="Start").click()
     page.get_by_text("recording", exact=True).first.wait_for(timeout=10000)
     n = lab.runtime.frame.step

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import socket
 import subprocess
@@ -29,7 +30,7 @@ def test_serve_prints_the_url_and_ctrl_c_flushes_the_recording(tmp_path):
         t0 = time.monotonic()
         while "serving" not in line and time.monotonic() - t0 < 60:
             line = proc.stdout.readline()
-        assert f"lab: serving random-walk at http://0.0.0.0:{port}" in line
+        assert re.search(rf"lab: serving random-walk at http://127\.0\.0\.1:{port}/\?token=[\w-]{{20,}} ", line), line
         time.sleep(1.5)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
@@ -37,7 +38,7 @@ def test_serve_prints_the_url_and_ctrl_c_flushes_the_recording(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    assert "anyone who can reach this address can control the lab" in err
+    assert "anyone who can reach this address and has the token can control the lab" in err
     assert "recording closed" in out
     paths = {c.entity_path for c in RrdReader(str(rrd)).store().stream()}
     assert {"/world/robot", "/camera/perspective/image", "/events"} <= paths

@@ -17,6 +17,36 @@ from lab.runtime import AgentFactory, Runtime, StartRecording, default_agent
 from lab.server.dashboard import Dashboard
 from lab.server.guard import Access, GuiChecks, MessageGuard, guarded_viser, origins, probe_port
 
+TRIM_S = 30.0  # how often freed heap goes back to the OS
+
+
+def trim_heap() -> bool:
+    """Give the C heap's free pages back to the OS (glibc ``malloc_trim``); False where there is none.
+
+    Measured on ch3-shoot in fast mode: the Python heap stays at about 2 MiB while the RSS of a process without
+    trimming creeps up for many minutes (freed blocks of the loop's, viser's and the encoders' threads stay in
+    glibc's per-thread arenas); after ``malloc_trim(0)`` it is back at its early level. So a soak measures
+    what is live, not what the allocator keeps.
+    """
+    try:
+        import ctypes
+
+        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0) or True)
+    except (OSError, AttributeError):
+        return False
+
+
+class _Housekeeping(threading.Thread):
+    def __init__(self, period: float = TRIM_S):
+        super().__init__(name="lab-housekeeping", daemon=True)
+        self.period = period
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(self.period):
+            if not trim_heap():
+                return
+
 DEFAULT_SCENARIO = "random-walk"
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
@@ -32,6 +62,7 @@ class LabServer:
     port: int
     access: Access
     guard: MessageGuard
+    housekeeping: _Housekeeping | None = None
 
     @property
     def base_url(self) -> str:
@@ -47,6 +78,8 @@ class LabServer:
 
     def stop(self) -> None:
         """Stop the dashboard, then the loop (closing a recording), then the web server."""
+        if self.housekeeping is not None:
+            self.housekeeping.done.set()
         self.dashboard.stop()
         self.runtime.stop()
         self.server.stop()
@@ -80,7 +113,9 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
     dashboard = Dashboard.on_viser_thread(server, runtime, rate_hz=rate_hz, record_dir=record_dir, checks=checks)
     runtime.start()
     dashboard.start()
-    return LabServer(runtime, server, dashboard, host, server.get_port(), access, guard)
+    housekeeping = _Housekeeping()
+    housekeeping.start()
+    return LabServer(runtime, server, dashboard, host, server.get_port(), access, guard, housekeeping)
 
 
 def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
@@ -109,6 +144,7 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _term)
+        signal.signal(signal.SIGHUP, _term)  # the terminal closed: close the recording like Ctrl-C
         # a process started in the background by a shell inherits SIGINT ignored: stop on it all the same
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:

@@ -359,7 +359,9 @@ class Dashboard:
                 except Exception:
                     pass
             if e is None and client is not None:
-                self._tell(client, "Loaded", f"scenario {name} (seed {seed}): the learner starts anew", "blue")
+                n = self.runtime.frame.notice
+                self._tell(client, "Loaded", n.text if n else f"{name} (seed {seed}): the learner starts anew",
+                           "blue")
             self.refresh(force=True)
 
         self._send(LoadScenario(name, seed), event, inputs, then=done)

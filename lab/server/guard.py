@@ -134,11 +134,15 @@ class Access:
     def check(self, request: Any) -> str | None:
         """Why a request is refused, or None."""
         headers = request.headers
-        if not self.host_ok(headers.get("Host")):
-            return f"Host {headers.get('Host')!r} is not this lab's address"
-        if headers.get("Upgrade", "").lower() == "websocket":
+        for name in ("Host", "Origin", "Upgrade"):
+            if len(headers.get_all(name)) > 1:
+                return f"more than one {name} header"
+        host = headers.get("Host")
+        if not self.host_ok(host):
+            return f"Host {_short(host)} is not this lab's address"
+        if (headers.get("Upgrade") or "").lower() == "websocket":
             if not self.origin_ok(headers.get("Origin")):
-                return f"Origin {headers.get('Origin')!r} is not this lab's page (see --allow-origin)"
+                return f"Origin {_short(headers.get('Origin'))} is not this lab's page (see --allow-origin)"
             if not self.token_ok(request):
                 return "no valid token (open the URL that `lab serve` printed)"
         elif urlsplit(request.path).path in ("", "/", "/index.html") and not self.token_ok(request):
@@ -156,10 +160,16 @@ class Access:
         """viser's HTTP handler behind the checks; the page load with the token sets the token cookie."""
 
         def process_request(connection: Any, request: Any) -> Any:
-            why = self.check(request)
+            try:
+                why = self.check(request)
+            except Exception as e:  # a request malformed in a way websockets let through
+                why = f"malformed request ({type(e).__name__})"
             if why is not None:
                 return self._refuse(connection, why)
             response = inner(connection, request) if inner is not None else None
+            if response is not None:  # never inside another site's frame (clickjacking)
+                response.headers["X-Frame-Options"] = "DENY"
+                response.headers["Content-Security-Policy"] = "frame-ancestors 'none'"
             if (response is not None and self.token is not None and hmac.compare_digest(
                     (parse_qs(urlsplit(request.path).query).get("token") or [""])[0].encode(),
                     self.token.encode())):
@@ -299,14 +309,14 @@ def _short(value: Any) -> str:
 def _number(value: Any, label: str) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise UserError(f"{label}: {_short(value)} is not a number")
-    if not math.isfinite(value) or abs(value) > 1e12:
+    if not math.isfinite(value):
         raise UserError(f"{label}: {_short(value)} is not a finite number")
     return value
 
 
 def check_integer(value: Any, label: str, lo: int, hi: int) -> int:
     """An integer in [lo, hi] (a float with no fractional part counts: a number input sends 3.0)."""
-    v = _number(value, label) if not (isinstance(value, int) and not isinstance(value, bool)) else value
+    v = _number(value, label)
     if isinstance(v, float) and not v.is_integer() or not lo <= v <= hi:
         raise UserError(f"{label} {_short(value)}: must be an integer in [{lo}, {hi}]")
     return int(v)
@@ -314,6 +324,8 @@ def check_integer(value: Any, label: str, lo: int, hi: int) -> int:
 
 def check_number(value: Any, label: str, lo: float | None = None, hi: float | None = None) -> float:
     v = _number(value, label)
+    if abs(v) > 1e15:  # no input of the lab takes such a number; viser's client shows it as garbage
+        raise UserError(f"{label} {_short(value)}: out of range")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
         lo_s = "-inf" if lo is None else f"{lo:g}"
         hi_s = "inf" if hi is None else f"{hi:g}"
@@ -403,6 +415,8 @@ class MessageGuard:
         try:
             message = self.parse(raw)
             if type(message).__name__ == "GuiUpdateMessage":
+                if self._client(connection)[1] is None:  # viser would store it but run no callback
+                    raise UserError("a page sends its camera before any value")
                 self.gui_update(message)
         except UserError as e:
             self.refuse(connection, str(e), getattr(e, "handle", None))
@@ -422,7 +436,10 @@ class MessageGuard:
             raise UserError(f"message of {len(raw)} bytes (at most {MAX_MESSAGE})")
         import msgspec
 
-        mapping = msgspec.msgpack.decode(raw)
+        try:
+            mapping = msgspec.msgpack.decode(raw)
+        except msgspec.DecodeError:
+            raise UserError("not a MessagePack message") from None
         if not isinstance(mapping, dict) or mapping.get("type") not in self.ALLOWED:
             kind = mapping.get("type") if isinstance(mapping, dict) else type(mapping).__name__
             raise UserError(f"message type {_short(kind)} is not accepted from a page")
@@ -436,7 +453,10 @@ class MessageGuard:
             raise UserError(f"{cls.__name__}: fields {missing or extra} do not fit")
         for k, v in given.items():
             check_shape(v, fields[k], f"{cls.__name__}.{k}")
-        return Message.deserialize(raw)
+        try:
+            return Message.deserialize(raw)
+        except Exception as e:  # a shape the checks above let through but viser cannot build
+            raise UserError(f"{cls.__name__}: malformed ({type(e).__name__})") from None
 
     def gui_update(self, message: Any) -> None:
         """A GUI value from a page: only ``value``, checked for that input."""
@@ -454,6 +474,14 @@ class MessageGuard:
             raise
         message.updates["value"] = value
 
+    def _client(self, connection: Any) -> tuple[int | None, Any]:
+        """viser's client id and ClientHandle of a connection (None before its first camera message)."""
+        if self.server is None:
+            return None, None
+        ws = self.server._websock_server
+        client_id = next((cid for cid, conn in ws._live_connections.items() if conn is connection), None)
+        return client_id, (self.server.get_clients().get(client_id) if client_id is not None else None)
+
     def refuse(self, connection: Any, why: str, handle: Any) -> None:
         """Tell the client that sent it (at most once a second), and show it the value in force again."""
         self.refused += 1
@@ -462,8 +490,7 @@ class MessageGuard:
         if server is None:
             return
         ws = server._websock_server
-        client_id = next((cid for cid, conn in ws._live_connections.items() if conn is connection), None)
-        client = server.get_clients().get(client_id) if client_id is not None else None
+        client_id, client = self._client(connection)
         if client is None:
             return
         if handle is not None and not handle._impl.is_button:
