@@ -385,6 +385,7 @@ class MessageGuard:
         self.server: Any = None  # the ViserServer, set by guarded_viser
         self.refused = 0  # messages refused since the start
         self.accepted = 0
+        self.accepted_from: dict[str, int] = {}  # messages accepted, by the Origin of the connection
         self.last_refusal = ""
         self._told: dict[int, float] = {}  # client id -> when it was last told (a flood gets one note a second)
         self._hints: dict[type, dict[str, Any]] = {}
@@ -425,6 +426,10 @@ class MessageGuard:
             self.refuse(connection, f"malformed message ({type(e).__name__})", None)
             return False
         self.accepted += 1
+        request = getattr(connection, "request", None)
+        origin = str(request.headers.get("Origin", "(none)")) if request is not None else "(none)"
+        if origin in self.accepted_from or len(self.accepted_from) < 100:
+            self.accepted_from[origin] = self.accepted_from.get(origin, 0) + 1
         return True
 
     def parse(self, raw: Any) -> Any:
