@@ -12,12 +12,12 @@ import time
 import msgspec
 import numpy as np
 import pytest
+from viser_raw import decode, encode, gui_update, gui_values, notifications, open_client, receive
 from websockets.exceptions import InvalidStatus
 
 from lab.errors import UserError
 from lab.runtime import Pause, Play
 from lab.server.guard import Access, GuiChecks, MessageGuard, check_integer, origins, probe_port
-from viser_raw import decode, encode, gui_update, gui_values, notifications, open_client, receive
 
 
 class _Req:
@@ -251,9 +251,9 @@ def test_a_seed_change_says_that_learning_is_discarded(lab):
 
 def _fuzz_values(rng: random.Random, handle) -> list:
     opts = list(getattr(handle, "options", ()) or ())
-    pool = [None, True, False, 0, -1, 1, 2**31, 2**32, 2**64 - 1, -2**63, 1e23, -1e30, 0.5, -0.0, 1e308, math.nan, math.inf,
-            -math.inf, "", "abc", "x" * 2000, "../../etc/passwd", "/etc/x.rrd", "~/x.rrd", "a\x00b", [], [1, 2],
-            {"a": 1}, [[[[[[]]]]]], {"value": None}, b"\xff\x00"]
+    pool = [None, True, False, 0, -1, 1, 2**31, 2**32, 2**64 - 1, -2**63, 1e23, -1e30, 0.5, -0.0, 1e308, math.nan,
+            math.inf, -math.inf, "", "abc", "x" * 2000, "../../etc/passwd", "/etc/x.rrd", "~/x.rrd", "a\x00b", [],
+            [1, 2], {"a": 1}, [[[[[[]]]]]], {"value": None}, b"\xff\x00"]
     pool += opts
     if opts:
         pool += [rng.choice(opts)] * 3

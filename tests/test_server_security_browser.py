@@ -93,7 +93,6 @@ def open_page(context, url: str):
 
 def test_a_page_from_another_origin_cannot_connect_or_send_a_command(lab, browser, evil_site):
     import viser
-
     from viser_raw import gui_update  # noqa: I001
 
     context = browser.new_context(viewport={"width": 1024, "height": 700})

@@ -122,9 +122,6 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
           seed: int | None = None, *, record_dir: Path | None = None, token: bool = True,
           allow_origins: tuple[str, ...] = ()) -> int:
     """Serve the dashboard until Ctrl-C (or SIGTERM); the recording is flushed and closed on the way out."""
-    if host not in LOCAL_HOSTS:
-        sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address and has the "
-                         f"token can control the lab{'' if token else ' (--no-token: anyone at all)'}\n")
     if record_dir is not None and (record_dir.exists() and not record_dir.is_dir()):
         raise UserError(f"--record-dir {record_dir}: is a file, not a folder")
     Path("runs").mkdir(exist_ok=True)
@@ -134,6 +131,9 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
 
     lab = start(scenario, host, port, record, seed, record_dir=record_dir, token=token,
                 allow_origins=allow_origins, log=log)
+    if host not in LOCAL_HOSTS:
+        sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address and has the "
+                         f"token can control the lab{'' if token else ' (--no-token: anyone at all)'}\n")
     if lab.port != port and port != 0:
         sys.stderr.write(f"lab: port {port} is busy; using {lab.port}\n")
     print(f"lab: serving {lab.runtime.frame.scenario.name} at {lab.url}  (Ctrl-C stops)", flush=True)
