@@ -263,9 +263,9 @@ def _fuzz_values(rng: random.Random, handle) -> list:
 def fuzz(lab, n: int, seed: int = 0) -> dict:
     """n random property values of every GUI input, sent by one raw client; returns what happened."""
     rng = random.Random(seed)
-    handles = [h for h in inputs(lab).values() if h.label not in ("Scenario",)]  # see below
+    handles = list(inputs(lab).values())
     uuids = [h._impl.uuid for h in handles] + ["no-such-uuid"]
-    props = ["value"] * 8 + ["label", "options", "visible", "disabled", "hint", "min", "uuid", "__class__"]
+    props = ["value"] * 32 + ["label", "options", "visible", "disabled", "hint", "min", "uuid", "__class__"]
     ws = open_client(lab)
     sent = 0
     try:
@@ -297,10 +297,21 @@ def fuzz(lab, n: int, seed: int = 0) -> dict:
 
 def test_fuzzing_every_gui_input_leaves_the_loop_stepping(lab, capfd):
     """A few hundred random values (a fixed seed) of every GUI input: no traceback, the loop steps after."""
+    import gc
+
+    errors: list[dict] = []  # exceptions of viser's tasks (asyncio would log them when the task is collected)
+    loop = lab.server._event_loop
+    loop.call_soon_threadsafe(loop.set_exception_handler, lambda _loop, context: errors.append(context))
     lab.runtime.call(Play("realtime"))
     refused0, accepted0 = lab.guard.refused, lab.guard.accepted
     fuzz(lab, 300, seed=0)
-    lab.runtime.call(Play("realtime"))
+    gc.collect()
+    time.sleep(0.5)
+    assert not errors, errors[:3]
+    for h in inputs(lab).values():  # every value stored is one the checks allow
+        if not h._impl.is_button:
+            assert lab.guard.checks.check(h, h.value) == h.value, (h.label, h.value)
+    lab.runtime.call(Play("realtime"), timeout=120)  # after the scenario loads the fuzz asked for
     n = lab.runtime.frame.step
     lab.runtime.wait_for(lambda f: f.step > n + 5, timeout=20)
     assert lab.guard.refused - refused0 > 100  # most of them
@@ -322,6 +333,7 @@ def test_fuzzing_every_gui_input_leaves_the_loop_stepping(lab, capfd):
 
 def test_the_scenario_picker_takes_only_its_names(lab, capfd):
     scen = inputs(lab)["Scenario"]
+    name = lab.runtime.frame.scenario.name
     ws = open_client(lab)
     try:
         receive(ws, 0.5)
@@ -330,7 +342,7 @@ def test_the_scenario_picker_takes_only_its_names(lab, capfd):
             got = notifications(receive(ws, 1.2))
             assert any("not one of the choices" in t for t in got), (bad, got)
             assert "TOML" not in " ".join(got) and "exist" not in " ".join(got)  # nothing about files leaks
-        assert lab.runtime.frame.scenario.name == "random-walk"
+        assert lab.runtime.frame.scenario.name == name and scen.value == name
     finally:
         ws.close()
     assert "Traceback" not in capfd.readouterr().err

@@ -307,8 +307,9 @@ class Dashboard:
         fut.add_done_callback(lambda f: self._post(answered, f.exception()))
         return fut
 
-    @staticmethod
-    def _tell(client: Any, title: str, text: str, color: str = "red") -> None:
+    def _tell(self, client: Any, title: str, text: str, color: str = "red") -> None:
+        if client.client_id not in self.server.get_clients():  # the page has gone
+            return
         try:
             client.add_notification(title, text, color=color, auto_close_seconds=8.0)
         except Exception:  # the page may have gone
@@ -337,6 +338,11 @@ class Dashboard:
 
     def _load(self, name: str, seed: int, event: Any, inputs: tuple) -> None:
         """Say at once, to every page, that the scenario is loading and that what was learned is discarded."""
+        if self._loading is not None:  # one load at a time: a second waits for the first
+            for h in inputs:
+                h.value = self._in_force.get(h._impl.uuid, h.value)
+            self._notify(event, UserError(f"{self._loading.lstrip('⏳ ').split('...')[0]}: wait until it is loaded"))
+            return
         f = self.runtime.frame
         lost = f"{f.trial} trials of learning" if f.trial else "what was learned"
         text = f"loading scenario {name} (seed {seed})... {lost} of {f.scenario.name} is discarded"
@@ -344,7 +350,7 @@ class Dashboard:
         self._md(self.notice, self._loading)
         client = getattr(event, "client", None)
         note = None
-        if client is not None:
+        if client is not None and client.client_id in self.server.get_clients():
             try:
                 note = client.add_notification("Loading", text, loading=True, with_close_button=False)
             except Exception:
@@ -353,7 +359,7 @@ class Dashboard:
         def done(e: BaseException | None) -> None:
             self._loading = None
             self._texts.pop(id(self.notice), None)  # the next refresh shows the loop's notice again
-            if note is not None:
+            if note is not None and client.client_id in self.server.get_clients():
                 try:
                     note.remove()
                 except Exception:
