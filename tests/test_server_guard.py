@@ -415,3 +415,30 @@ def test_every_recording_path_probe_from_a_client_is_refused(lab, tmp_path, capf
     assert (rec_dir / "fine.rrd").stat().st_size > 0
     assert not list(home_probe.iterdir()) and not (rec_dir.parent / "x.rrd").exists()
     assert "Traceback" not in capfd.readouterr().err
+
+
+def test_a_scenario_switch_shows_at_once_that_it_is_loading(lab):
+    """Every page sees 'loading scenario X ... discarded' before the new scenario is there (ch3-shoot takes
+    tens of seconds to build on a loaded machine), then the loop's 'loaded ...' notice."""
+    scen = inputs(lab)["Scenario"]
+    target = "ch4-navigate" if lab.runtime.frame.scenario.name != "ch4-navigate" else "random-walk"
+    sender, bystander = open_client(lab), open_client(lab)
+    try:
+        receive(sender, 0.5)
+        receive(bystander, 0.5)
+        n = lab.runtime.frame.session
+        sender.send(gui_update(scen._impl.uuid, target))
+        texts: list[str] = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60 and not any(t.startswith("⚠️ loaded") or "ℹ️ loaded" in t for t in texts):
+            receive(sender, 0.05)  # a page reads what it is sent
+            for m in receive(bystander, 0.2):
+                if m.get("type") == "GuiUpdateMessage" and isinstance(m["updates"].get("_markdown"), str):
+                    texts.append(m["updates"]["_markdown"])  # a markdown's content, as viser sends it
+        loading = [i for i, t in enumerate(texts) if f"loading scenario {target}" in t and "discarded" in t]
+        loaded = [i for i, t in enumerate(texts) if f"loaded {target}" in t]
+        assert loading and loaded and loading[0] < loaded[0], texts
+        assert lab.runtime.wait_for(lambda f: f.session > n, timeout=30).scenario.name == target
+    finally:
+        sender.close()
+        bystander.close()
