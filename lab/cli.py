@@ -141,6 +141,9 @@ def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, rec
                "wall_s": round(time.perf_counter() - t0, 3)}
     if record is not None:
         summary["recording"] = str(record)
+    from lab.provenance import provenance
+
+    summary["provenance"] = provenance(scenario)
     write_json(out / "summary.json", summary)
     return summary
 
@@ -193,8 +196,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     ctx = RunContext(out, progress=False)
     agg = getattr(module, "aggregate", None)
     combined = agg(summaries, ctx) if agg else _mean_summary(summaries)
+    from lab.provenance import provenance
+
     combined = {"scenario": scenario.name, **combined, "seeds": summaries,
-                "wall_s": round(time.perf_counter() - t0, 3)}
+                "wall_s": round(time.perf_counter() - t0, 3), "provenance": provenance(scenario)}
     write_json(out / "summary.json", combined)
     _print_summary(combined, out)
     return 0

@@ -16,6 +16,21 @@ def test_random_walk_writes_summary_metrics_and_figures(lab_cmd, tmp_path):
     assert (tmp_path / "cameras.png").stat().st_size > 1000
 
 
+def test_summary_records_its_provenance(lab_cmd, tmp_path):
+    import importlib.metadata as md
+
+    proc = lab_cmd("run", "random-walk", "--steps", "5", "--set", "noise.pixel_sigma=2.5", "--out", str(tmp_path),
+                   "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    p = json.loads((tmp_path / "summary.json").read_text())["provenance"]
+    assert p["libraries"]["numpy"] == md.version("numpy") and p["libraries"]["viser"] == md.version("viser")
+    assert p["libraries"]["rerun-sdk"] == md.version("rerun-sdk") and p["lab"] == md.version("lab")
+    assert p["python"].count(".") == 2 and p["machine"]["cpus"] >= 1
+    assert p["git"] is None or len(p["git"]["commit"]) == 40
+    cfg = p["scenario"]["config"]
+    assert p["scenario"]["name"] == "random-walk" and cfg["noise"]["pixel_sigma"] == 2.5 and cfg["run"]["steps"] == 5
+
+
 def test_pca_goal_finds_size_as_the_first_component(lab_cmd, tmp_path):
     proc = lab_cmd("run", "pca-goal", "--set", "pca.samples=400", "--out", str(tmp_path), "--no-progress")
     assert proc.returncode == 0, proc.stderr
