@@ -45,3 +45,23 @@ def test_learner_values_flatten_the_snapshot_contract():
     assert h["layer0/active"] == 2 and h["layer0/n_modules"] == 4 and h["layer1/q_table_size"] == 32
     d = learner_values({"torques": (0.5, -0.5), "hold_left": 3, "name": "x"})
     assert set(d) == {"torques", "hold_left"} and d["hold_left"] == 3.0 and d["torques"].tolist() == [0.5, -0.5]
+
+
+def test_the_readme_reads_a_recording_back(lab_cmd, tmp_path):
+    """The README's Python block that reads a recording runs as written on a real recording."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    block = re.search(r"```python\n(from rerun.chunk import RrdReader.*?)```", readme, re.S).group(1)
+    rrd = tmp_path / "session.rrd"
+    proc = lab_cmd("run", "random-walk", "--steps", "120", "--record", str(rrd), "--out", str(tmp_path / "o"),
+                   "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    out = subprocess.run([sys.executable, "-c", block.replace("runs/session.rrd", str(rrd))], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    n_seen = int(out.stdout.split()[0])
+    assert 0 < n_seen <= 120 and "events, the first: 'scenario random-walk" in out.stdout
