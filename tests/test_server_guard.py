@@ -48,6 +48,8 @@ def test_host_origin_and_token_rules():
     assert a.check(_Req("/?token=T", **up)) is None  # not a web page: no Origin, the token decides
     b = Access("127.0.0.1", 8080, token="T", allow_origins=origins(["http://proxy.example:9000"]))
     assert b.check(_Req("/?token=T", Origin="http://proxy.example:9000", **up)) is None
+    assert b.check(_Req("/?token=T", Origin="http://proxy.example:9000", **{**up, "Host": "proxy.example:9000"})) \
+        is None  # a proxy that keeps its own Host
     assert Access("127.0.0.1", 8080, token=None).check(_Req("/", Origin="http://127.0.0.1:8080", **up)) is None
     wide = Access("0.0.0.0", 8080, token="T")
     assert wide.check(_Req("/?token=T", Host="10.1.2.3:8080")) is None  # an IP literal: no rebinding

@@ -94,6 +94,8 @@ class Access:
         if not value:
             return False
         value = value.strip().lower()
+        if value in {urlsplit(o).netloc for o in self.allow_origins}:  # a proxy that keeps its own Host
+            return True
         if value.endswith("]") or ":" not in value:  # no port given: the default port
             name, port = value, "80"
         else:
