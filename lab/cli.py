@@ -88,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=_positive_int, default=8080, help="port (default 8080)")
     v.add_argument("--record", type=Path, metavar="PATH.rrd", help="record the session with rerun")
     v.add_argument("--seed", type=_seed, default=None, help="seed of the session")
+
+    from lab.sweep.command import add_parser as add_sweep_parser
+
+    add_sweep_parser(sub)
     return p
 
 
@@ -255,10 +259,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed)
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from lab.sweep.command import cmd
+
+    return cmd(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve}[
+        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve,
+                "sweep": cmd_sweep}[
             args.command](args)
     except UserError as e:
         sys.stderr.write(f"lab: error: {e}\n")
