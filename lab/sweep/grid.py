@@ -158,11 +158,14 @@ def _folder_name(values: dict[str, Any]) -> str:
 
 
 def _as_grid_error(e: UserError, axis: Axis, raw: str) -> UserError:
-    """The --set error for one grid value, naming --grid (same wording otherwise)."""
+    """The --set error for one grid value, naming --grid (same wording otherwise), and the value if the
+    message does not (a cross-key check such as 'hold_min must not exceed hold_max')."""
     msg = str(e)
     if msg.startswith("--set "):
         msg = "--grid " + msg[len("--set "):]
         msg = msg.replace(f"'{axis.name}={raw}'", repr(f"{axis.name}={','.join(axis.raw)}"), 1)
+    if raw not in msg and "unknown" not in msg:
+        msg += f" (the value {raw})"
     return UserError(msg)
 
 
