@@ -11,7 +11,8 @@ runs) -- run four ways, each as its own ``lab sweep ... --force`` process, timed
 4. optionally (``--private``) ``--ray --jobs 2``: a private Ray instance started by the sweep itself.
 
 Prints one JSON object (also written to OUT/bench.json) with each wall time, the load average before and after
-each, the ratios, and whether the results are identical.
+each, the ratios, and whether the results are identical. ``--repeats N`` interleaves N rounds of the three
+and takes each one's median (a shared machine's load drifts during a long measurement).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import os
 import re
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -97,36 +99,51 @@ class RayHead:
         self.log.close()
 
 
+def _median_of(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    walls = [r["wall_s"] for r in rounds]
+    return {**rounds[0], "wall_s": round(statistics.median(walls), 2), "wall_s_rounds": [r["wall_s"] for r in rounds],
+            "load_rounds": [r["load_before"][0] for r in rounds]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.sweep.bench", description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=40000, help="steps of each run (default 40000: ~30 s per run "
                    "on an idle core)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep-bench"))
+    p.add_argument("--repeats", type=int, default=1, help="rounds of (jobs 1, jobs 2, Ray), interleaved; each "
+                   "wall time is the median over the rounds (default 1)")
     p.add_argument("--no-ray", action="store_true", help="only the local backend")
     p.add_argument("--private", action="store_true", help="also `--ray --jobs 2` (a private Ray instance)")
     a = p.parse_args(argv)
-    res: dict[str, Any] = {"scenario": "random-walk", "steps": a.steps, "cpus": os.cpu_count()}
-    res["jobs1"] = _timed(sweep_args(a.steps, a.out / "jobs1", "--jobs", "1"))
-    res["jobs2"] = _timed(sweep_args(a.steps, a.out / "jobs2", "--jobs", "2"))
+    res: dict[str, Any] = {"scenario": "random-walk", "steps": a.steps, "cpus": os.cpu_count(),
+                           "repeats": a.repeats}
+    rounds: dict[str, list[dict[str, Any]]] = {}
+    head = None if a.no_ray else RayHead(2)
+    try:
+        for _ in range(a.repeats):
+            rounds.setdefault("jobs1", []).append(_timed(sweep_args(a.steps, a.out / "jobs1", "--jobs", "1")))
+            rounds.setdefault("jobs2", []).append(_timed(sweep_args(a.steps, a.out / "jobs2", "--jobs", "2")))
+            if head is not None:
+                rounds.setdefault("ray_cluster", []).append(
+                    _timed(sweep_args(a.steps, a.out / "ray", "--ray", head.address)))
+            if head is not None and a.private:
+                rounds.setdefault("ray_private", []).append(
+                    _timed(sweep_args(a.steps, a.out / "ray-private", "--ray", "--jobs", "2")))
+    finally:
+        if head is not None:
+            head.stop()
+    res.update({k: _median_of(v) for k, v in rounds.items()})
     res["speedup_jobs2"] = round(res["jobs1"]["wall_s"] / res["jobs2"]["wall_s"], 3)
     res["identical_jobs1_jobs2"] = identical(a.out / "jobs1", a.out / "jobs2")
-    if not a.no_ray:
-        head = RayHead(2)
-        try:
-            res["ray_cluster"] = _timed(sweep_args(a.steps, a.out / "ray", "--ray", head.address))
-        finally:
-            head.stop()
-        res["ray_cluster"]["started_with"] = "ray start --head --num-cpus=2 --block --port=0"
-        res["ray_over_local"] = round(res["ray_cluster"]["wall_s"] / res["jobs2"]["wall_s"], 3)
-        res["identical_ray_local"] = identical(a.out / "jobs2", a.out / "ray")
-        if a.private:
-            res["ray_private"] = _timed(sweep_args(a.steps, a.out / "ray-private", "--ray", "--jobs", "2"))
-            res["ray_private_over_local"] = round(res["ray_private"]["wall_s"] / res["jobs2"]["wall_s"], 3)
-            res["identical_ray_private_local"] = identical(a.out / "jobs2", a.out / "ray-private")
     res["targets"] = {"speedup_jobs2 >= 1.7": res["speedup_jobs2"] >= 1.7}
-    if "ray_over_local" in res:
-        res["targets"]["ray_over_local <= 1.15"] = res["ray_over_local"] <= 1.15
-        res["targets"]["identical_ray_local"] = res["identical_ray_local"]
+    for key, folder in (("ray_cluster", "ray"), ("ray_private", "ray-private")):
+        if key in res:
+            res[f"{key}_over_local"] = round(res[key]["wall_s"] / res["jobs2"]["wall_s"], 3)
+            res[f"identical_{key}_local"] = identical(a.out / "jobs2", a.out / folder)
+    if "ray_cluster" in res:
+        res["ray_cluster"]["started_with"] = "ray start --head --num-cpus=2 --block --port=0"
+        res["targets"]["ray_cluster_over_local <= 1.15"] = res["ray_cluster_over_local"] <= 1.15
+        res["targets"]["identical_ray_cluster_local"] = res["identical_ray_cluster_local"]
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "bench.json").write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))

@@ -37,7 +37,7 @@ def add_parser(sub: Any) -> None:
     w.add_argument("--report", type=Path, metavar="DIR",
                    help="only rewrite DIR's sweep.csv, sweep.json and figures from the runs there")
     w.add_argument("--ray", nargs="?", const=LOCAL, metavar="ADDRESS",
-                   help="run each run as a Ray task: ADDRESS of a cluster (HOST:PORT, ray://HOST:PORT), 'auto' "
+                   help="run each run as a Ray task: HOST:PORT of a cluster, 'auto' "
                    "(a running local one), or nothing (a private local instance); needs pip install -e '.[ray]'")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -46,7 +46,7 @@ def _check_address(address: str) -> str | None:
     if address == LOCAL:
         return None
     if address != "auto" and ":" not in address:
-        raise UserError(f"--ray {address!r}: must be 'auto', HOST:PORT or ray://HOST:PORT, or nothing for a "
+        raise UserError(f"--ray {address!r}: must be 'auto' or HOST:PORT, or nothing for a "
                         f"private local instance (give SCENARIO before --ray)")
     return address
 
@@ -88,7 +88,13 @@ def run_plan(plan: Any, out: Path, jobs: int | None = None, force: bool = False,
 
     todo = [r for r in plan.runs if force or not is_finished(out, r)]
     skipped = len(plan.runs) - len(todo)
-    backend = ("ray " + (address or "(private local instance)")) if ray else "local processes"
+    if ray:
+        import ray as ray_lib
+
+        where = "the connection already open" if ray_lib.is_initialized() else address or "a private local instance"
+        backend = f"Ray ({where})"
+    else:
+        backend = "local processes"
     local_jobs = min(jobs or os.cpu_count() or 1, max(len(todo), 1))
     sys.stderr.write(f"lab sweep {plan.name}: {len(plan.cells)} settings x {len(plan.seeds)} seeds = "
                      f"{len(plan.runs)} runs in {out}; {skipped} already done, {len(todo)} to run on "
@@ -111,8 +117,6 @@ def run_plan(plan: Any, out: Path, jobs: int | None = None, force: bool = False,
     start_s = 0.0
     try:
         if ray:
-            import ray as ray_lib
-
             connected = connect_ray(address, jobs) if todo else False
             start_s = time.perf_counter() - t0
             try:
@@ -127,6 +131,8 @@ def run_plan(plan: Any, out: Path, jobs: int | None = None, force: bool = False,
     desc.update(backend="ray" if ray else "local", address=address, jobs=jobs if ray else local_jobs,
                 ran=len(todo) - len(failures), skipped=skipped, failed=len(failures),
                 wall_s=round(time.perf_counter() - t0, 3), backend_start_s=round(start_s, 3))
+    if ray:
+        desc["ray_version"] = ray_lib.__version__
     result = report(out, desc)
     _print(result, out)
     if failures:

@@ -234,8 +234,18 @@ def make_plan(scenario: str, seeds: Sequence[int], grid: Sequence[str] = (), ove
             over = (*base, *cell_over, f"run.seed={s}")
             config = canonical(load_scenario(scenario, over).to_dict())
             runs.append(Run(cell, s, over, f"{cell.folder}/seed-{s}", config))
-    return Plan(scenario, base_sc.name, base_sc.scenario.kind, tuple(axes), tuple(base), tuple(seeds),
-                tuple(cells), tuple(runs))
+    return Plan(_portable(scenario, base_sc), base_sc.name, base_sc.scenario.kind, tuple(axes), tuple(base),
+                tuple(seeds), tuple(cells), tuple(runs))
+
+
+def _portable(scenario: str, sc: Scenario) -> str:
+    """What each run loads: a name from scenarios/ stays a name (every node resolves it in its own lab), a file
+    becomes an absolute path (a worker's current folder is not the driver's)."""
+    from lab.config import SCENARIO_DIR
+
+    if sc.path.resolve() == (SCENARIO_DIR / f"{scenario}.toml").resolve():
+        return scenario
+    return str(sc.path.resolve())
 
 
 def recorded_config(summary: dict[str, Any]) -> dict[str, Any] | None:

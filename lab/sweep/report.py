@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from lab.experiments.base import pyplot, save_figure, write_csv, write_json
+from lab.provenance import provenance
 from lab.sweep.grid import IGNORED_KEYS, cell_label, format_value, read_summary, recorded_config
 
 # The metrics drawn per scenario kind (summary keys, nested ones dotted); other kinds: their first numbers.
@@ -135,8 +136,12 @@ def report(out: Path, sweep: dict[str, Any] | None = None) -> dict[str, Any]:
         flat = _flat_config(r.config)
         values = {k: flat.get(k) for k in keys}
         label = cell_label(values)
-        cell = cells.setdefault(label, {"cell": label, "grid": values, "seeds": [], "runs": [], "scalars": []})
+        cell = cells.setdefault(label, {"cell": label, "grid": values, "seeds": [], "runs": [], "commits": [],
+                                        "scalars": []})
         sc = scalars(r.summary)
+        git = r.summary.get("provenance", {}).get("git")
+        if git not in cell["commits"]:  # where the runs came from: the commits they ran at (and whether dirty)
+            cell["commits"].append(git)
         cell["seeds"].append(r.seed)
         cell["runs"].append(r.folder)
         cell["scalars"].append(sc)
@@ -156,14 +161,16 @@ def report(out: Path, sweep: dict[str, Any] | None = None) -> dict[str, Any]:
         del c["scalars"]
     if rows:
         write_csv(out / "sweep.csv", rows)
+    else:
+        (out / "sweep.csv").unlink(missing_ok=True)
     kind = next((r.config.get("scenario", {}).get("kind") for r in runs), None)
     metrics = main_metrics(kind, ordered)
     for stale in out.glob("sweep_*.png"):
         stale.unlink()
     scenario = sweep.get("scenario") or next((r.summary.get("scenario") for r in runs), None)
     figures = [name for m in metrics if (name := _figure(out, m, ordered, runs, scenario))]
-    result = {"sweep": sweep, "grid_keys": keys, "n_runs": len(runs), "metrics": metrics, "figures": figures,
-              "cells": ordered}
+    result = {"sweep": sweep, "provenance": provenance(), "grid_keys": keys, "n_runs": len(runs),
+              "metrics": metrics, "figures": figures, "cells": ordered}
     write_json(out / "sweep.json", result)
     return result
 
