@@ -23,6 +23,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import signal
 import statistics
 import subprocess
@@ -82,8 +83,9 @@ class RayHead:
         self.address = None
         while self.address is None:
             if time.monotonic() > deadline or self.proc.poll() is not None:
+                text = Path(self.log.name).read_text()
                 self.stop()
-                raise SystemExit(f"ray start did not come up; its log: {self.log.name}")
+                raise SystemExit(f"ray start did not come up; its log:\n{text[-3000:]}")
             time.sleep(0.5)
             m = re.search(r"ray start --address='([^']+)'", Path(self.log.name).read_text())
             self.address = m.group(1) if m else None
@@ -97,6 +99,7 @@ class RayHead:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
         self.log.close()
+        shutil.rmtree(self.tmp, ignore_errors=True)  # the cluster's session folder and logs
 
 
 def _median_of(rounds: list[dict[str, Any]]) -> dict[str, Any]:
