@@ -121,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no access token in the URL (only on a machine whose every user you trust)")
     v.add_argument("--allow-origin", action="append", default=[], metavar="http://HOST:PORT",
                    help="also accept websocket connections from pages of this origin (repeatable)")
+
+    from lab.sweep.command import add_parser as add_sweep_parser
+
+    add_sweep_parser(sub)
     return p
 
 
@@ -304,10 +308,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
                  record_dir=args.record_dir, token=not args.no_token, allow_origins=tuple(args.allow_origin))
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from lab.sweep.command import cmd
+
+    return cmd(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve}[
+        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve,
+                "sweep": cmd_sweep}[
             args.command](args)
     except UserError as e:
         sys.stderr.write(f"lab: error: {e}\n")
