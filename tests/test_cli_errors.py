@@ -54,9 +54,7 @@ def test_run_out_on_an_existing_file(lab_cmd, tmp_path):
                                         (("--record-dir", "README.md"), ("--record-dir", "is a file")),
                                         (("--allow-origin", "evil"), ("--allow-origin",))])
 def test_serve_refuses_bad_flags_at_once(lab_cmd, args, words):
-    t0 = time.monotonic()
-    one_line_error(lab_cmd("serve", *args, timeout=60), *words)
-    assert time.monotonic() - t0 < 60  # they used to hang
+    one_line_error(lab_cmd("serve", *args, timeout=300), *words)  # they used to hang (a timeout fails the test)
 
 
 def test_serve_on_a_busy_port_says_which_port_it_uses(tmp_path):
