@@ -23,12 +23,12 @@ def open_client(lab, origin: str | None = "own", token: str | None = "own", host
     token = lab.access.token if token == "own" else token
     query = f"?token={token}" if token else ""
     headers = {"Host": host} if host else None
-    n = len(lab.server.get_clients())
+    before = set(lab.server.get_clients())
     ws = connect(f"ws://127.0.0.1:{lab.port}{path}{query}", origin=origin, open_timeout=10,
                  subprotocols=[f"viser-v{viser.__version__}"], additional_headers=headers, max_size=None)
     ws.send(CAMERA)  # a page is a viser client from its first camera message on
     t0 = time.monotonic()
-    while len(lab.server.get_clients()) <= n and time.monotonic() - t0 < 10:
+    while not set(lab.server.get_clients()) - before and time.monotonic() - t0 < 10:
         time.sleep(0.02)
     return ws
 
