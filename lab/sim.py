@@ -15,6 +15,7 @@ from lab.config import Scenario
 from lab.sense.senses import Percept, Senses, SetCameraNoise
 from lab.world import commands as wc
 from lab.world.physics import Pose, World, WorldSnapshot
+from lab.world.state import WorldTracker
 from lab.world.tasks import Outcome, make_task
 
 
@@ -48,6 +49,8 @@ class Simulation:
         self.percept: Percept | None = None
         # for reach tasks: decides from a percept whether the target situation is reached (set by the agent)
         self.is_reached: Callable[[Percept], bool] | None = None
+        self.tracker = WorldTracker(self.world)  # keyframe + inputs: what a saved learner file needs
+        self.last: Step | None = None  # the last Step returned (its percept is what the agent acts on next)
 
     @property
     def snapshot(self) -> WorldSnapshot:
@@ -60,15 +63,19 @@ class Simulation:
         if self.senses is not None:
             self.senses.reset_memory()
             self.percept = self.senses.observe(snap)
-        return Step(snap, self.percept, Outcome(0.0, False))
+        self.tracker.reset()
+        self.last = Step(snap, self.percept, Outcome(0.0, False))
+        return self.last
 
     def step(self, torques: np.ndarray | tuple[float, float]) -> Step:
         """One control period: physics, then the cameras and features, then the task's verdict."""
         snap = self.world.step(torques)
+        self.tracker.step(torques)
         if self.senses is not None:
             self.percept = self.senses.observe(snap)
         reached = self.is_reached is not None and self.percept is not None and self.is_reached(self.percept)
-        return Step(snap, self.percept, self.task.evaluate(snap, reached))
+        self.last = Step(snap, self.percept, self.task.evaluate(snap, reached))
+        return self.last
 
     def request(self, command: object) -> None:
         """Queue a change of the world or the senses (checked now; UserError if invalid)."""
@@ -77,5 +84,6 @@ class Simulation:
                 self.senses.set_noise(command)
         elif isinstance(command, wc.WorldCommand):
             self.world.request(command)
+            self.tracker.request(command)
         else:
             raise TypeError(f"unknown command {command!r}")
