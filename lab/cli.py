@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", type=Path, metavar="PATH.rrd", help="also record the run with rerun")
     r.add_argument("--jobs", type=_positive_int, help="parallel processes for --seeds (default: one per core)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--checkpoint-every", type=_positive_int, metavar="N",
+                   help="also write OUT/learner.npz every N steps (or trials), keeping the last")
+    r.add_argument("--resume", type=Path, metavar="DIR",
+                   help="continue the run in DIR (its learner.npz) up to --steps / --trials (default: its budget)")
 
     b = sub.add_parser("bench", help="measure the cost of physics, cameras and features, and steps/s")
     b.add_argument("--json", action="store_true", help="print one JSON object")
@@ -88,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=_positive_int, default=8080, help="port (default 8080)")
     v.add_argument("--record", type=Path, metavar="PATH.rrd", help="record the session with rerun")
     v.add_argument("--seed", type=_seed, default=None, help="seed of the session")
+    v.add_argument("--load", type=Path, metavar="PATH",
+                   help="open a saved learner (a learner.npz or a run folder) and its scenario")
     return p
 
 
@@ -116,13 +122,19 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, record: Path | None) -> dict:
+def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, record: Path | None,
+             checkpoint_every: int | None = None) -> dict:
     """Run one seed of a scenario in this process and write its summary.json."""
     from lab.config import load_scenario
+
+    return _run_scenario(load_scenario(name, overrides), out, progress, record, checkpoint_every)
+
+
+def _run_scenario(scenario, out: Path, progress: bool, record: Path | None, checkpoint_every: int | None = None,
+                  resume=None) -> dict:
     from lab.experiments import experiment
     from lab.experiments.base import RunContext, write_json
 
-    scenario = load_scenario(name, overrides)
     module = experiment(scenario.scenario.kind)
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
@@ -130,7 +142,8 @@ def _run_one(name: str, overrides: Sequence[str], out: Path, progress: bool, rec
         from lab.record import FileRecorder
 
         recorder = FileRecorder(record, scenario)
-    ctx = RunContext(out, progress=progress and scenario.run.progress, recorder=recorder)
+    ctx = RunContext(out, progress=progress and scenario.run.progress, recorder=recorder,
+                     checkpoint_every=checkpoint_every, resume=resume)
     t0 = time.perf_counter()
     try:
         summary = module.run(scenario, ctx)
@@ -165,13 +178,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"run.trials={args.trials}")
     if args.seed is not None and args.seeds is not None:
         raise UserError("lab run: give --seed or --seeds, not both")
+    if args.resume is not None:
+        return _resume(args, scenario, module, budget)
+    if args.checkpoint_every is not None and not getattr(module, "RESUMABLE", False):
+        raise UserError(f"lab run {scenario.name}: --checkpoint-every: scenario kind {scenario.scenario.kind!r} "
+                        "cannot resume a run (kinds that can: ch3, ch4)")
     if args.seeds is None or len(args.seeds) == 1:
         seed = args.seeds[0] if args.seeds else args.seed
         if seed is not None:
             overrides.append(f"run.seed={seed}")
         seed = scenario.run.seed if seed is None else seed
         out = args.out or Path("runs") / f"{scenario.name}-s{seed}"
-        summary = _run_one(str(scenario.path), overrides, out, not args.no_progress, args.record)
+        summary = _run_one(str(scenario.path), overrides, out, not args.no_progress, args.record,
+                           args.checkpoint_every)
         _print_summary(summary, out)
         return 0
     if args.record is not None:
@@ -181,7 +200,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=min(jobs, len(args.seeds))) as pool:
         futures = [pool.submit(_run_one, str(scenario.path), overrides + [f"run.seed={s}"], out / f"seed-{s}",
-                               False, None) for s in args.seeds]
+                               False, None, args.checkpoint_every) for s in args.seeds]
         summaries = []
         from tqdm import tqdm
 
@@ -197,6 +216,42 @@ def cmd_run(args: argparse.Namespace) -> int:
                 "wall_s": round(time.perf_counter() - t0, 3)}
     write_json(out / "summary.json", combined)
     _print_summary(combined, out)
+    return 0
+
+
+def _resume(args: argparse.Namespace, scenario, module, budget: str) -> int:
+    """lab run SCENARIO --resume DIR: continue DIR's run from its learner.npz, with the file's configuration."""
+    from lab.learnerfile import read_learner, scenario_of
+
+    what = f"lab run {scenario.name} --resume {args.resume}"
+    if not getattr(module, "RESUMABLE", False):
+        raise UserError(f"{what}: scenario kind {scenario.scenario.kind!r} cannot resume a run (kinds that can: "
+                        "ch3, ch4)")
+    if args.overrides:
+        raise UserError(f"{what}: --set does not apply; a resumed run keeps the configuration of its file")
+    if args.seeds is not None:
+        raise UserError(f"{what}: --seeds does not apply; resume one run folder at a time")
+    f = read_learner(args.resume, expect_scenario=scenario.name)
+    m = f.manifest
+    if args.seed is not None and args.seed != m["seed"]:
+        raise UserError(f"{what}: --seed {args.seed}: the run in the file has seed {m['seed']}")
+    if m.get("phase") not in ("explore", "trials"):
+        raise UserError(f"learner file {f.path}: was not written by `lab run {scenario.name}` (phase "
+                        f"{m.get('phase')!r}); it cannot be resumed")
+    done = f.steps if budget == "steps" else f.trials
+    target = getattr(args, budget)
+    if target is None:
+        target = m["scenario"]["config"]["run"][budget]
+    if target < done:
+        raise UserError(f"{what}: --{budget} {target}: the run in the file is already at {done} {budget}")
+    resumed = scenario_of(m, {f"run.{budget}": target})
+    out = args.out or args.resume
+    summary = _run_scenario(resumed, out, not args.no_progress, args.record, args.checkpoint_every, resume=f)
+    summary["resumed_from"] = {"file": str(f.path), budget: done}
+    from lab.experiments.base import write_json
+
+    write_json(out / "summary.json", summary)
+    _print_summary(summary, out)
     return 0
 
 
@@ -247,7 +302,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from lab.server.app import serve
 
-    return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed)
+    if args.load is not None:
+        from lab.learnerfile import read_manifest
+
+        if args.scenario is not None or args.seed is not None:
+            raise UserError("lab serve --load: the file names its scenario and seed; drop --scenario / --seed")
+        read_manifest(args.load)  # a bad file is refused before anything starts
+    return serve(scenario=args.scenario, host=args.host, port=args.port, record=args.record, seed=args.seed,
+                 **({"load": args.load} if args.load is not None else {}))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -82,6 +82,23 @@ class LoadScenario:
 
 
 @dataclass(frozen=True)
+class LoadLearner:
+    """Open a saved learner file (server-side path, never a browser's): build the file's scenario, restore the
+    learner and its world, continue its step and trial counts. A bad file leaves the running session as is."""
+
+    path: str
+
+
+@dataclass(frozen=True)
+class SaveLearner:
+    """Write the running learner, its world and the session's counters to a learner file (server-side path);
+    an existing file is refused unless ``replace``."""
+
+    path: str
+    replace: bool = False
+
+
+@dataclass(frozen=True)
 class Notify:
     """Show a message to every page (e.g. an input the dashboard could not parse)."""
 
@@ -230,6 +247,41 @@ def build_session(name: str | Path, seed: int | None = None, make_agent: AgentFa
     (rng,) = seeded(seed + 1, 1)
     agent, note = make_agent(scenario, sim, rng)
     return Session(scenario, seed, sim, agent, note)
+
+
+def load_session(path: str | Path, make_agent: AgentFactory = default_agent) -> Session:
+    """A Session from a learner file: the file's scenario (its saved configuration), the agent restored, the
+    world restored when the file has it (else a new trial starts), the step and trial counts continued."""
+    from lab.learnerfile import LearnerFileError, agent_kind, describe, read_learner, scenario_of
+    from lab.simstate import restore_simulation
+
+    f = read_learner(path)
+    m = f.manifest
+    scenario = scenario_of(m)
+    seed = int(m["seed"])
+    sim = Simulation(scenario, seed)
+    (rng,) = seeded(seed + 1, 1)
+    agent, note = make_agent(scenario, sim, rng)
+    if agent_kind(agent) != m["agent"]["kind"]:
+        raise LearnerFileError(f"learner file {f.path}: holds a {m['agent']['kind']!r} agent, but scenario "
+                               f"{scenario.name!r} builds a {agent_kind(agent)!r} one")
+    try:
+        agent.restore(f.agent)
+        exact = restore_simulation(sim, f.world) if f.world is not None else None
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as e:
+        raise LearnerFileError(f"learner file {f.path}: corrupt learner state ({type(e).__name__}: "
+                               f"{str(e)[:60]})") from None
+    s = Session(scenario, seed, sim, agent, describe(m))
+    s.step, s.trial = f.steps, f.trials
+    if f.world is not None and sim.last is not None:
+        s.last = sim.last
+        if exact is False:
+            s.note += " (the world continues from a nearby state: its replay did not end bit-exact)"
+    sess = (f.run or {}).get("session") if isinstance(f.run, dict) else None
+    if sess:
+        s.trial_step, s.reward_sum = int(sess["trial_step"]), float(sess["reward_sum"])
+        s.trials = [tuple(t) for t in sess["trials"]]
+    return s
 
 
 def n_states_of(snapshot: Any) -> float:
@@ -460,6 +512,10 @@ class Runtime:
             self._end_trial(s.last, "reset")
         elif isinstance(c, LoadScenario):
             self._load(c)
+        elif isinstance(c, LoadLearner):
+            self._load_learner(c.path)
+        elif isinstance(c, SaveLearner):
+            return self._save_learner(c.path, c.replace)
         elif isinstance(c, WORLD_COMMANDS):
             s.sim.request(c)  # validated now, applied at the next physics step
             self._publish_soon = True  # show its effect right after that step
@@ -553,8 +609,9 @@ class Runtime:
         self._trail.clear()
         self._rewards.clear()
         self._prev_learner = None
-        s.last = s.sim.reset()
-        s.agent.begin_trial(s.last)
+        if s.last is None:  # a loaded learner continues its saved trial
+            s.last = s.sim.reset()
+            s.agent.begin_trial(s.last)
         self._anchor = (time.perf_counter(), 0)
         self._event(f"loaded scenario {s.scenario.name} (seed {s.seed}, agent {s.agent.name})")
         if s.note:
@@ -570,6 +627,26 @@ class Runtime:
             self._close_recording()
             self._say("recording stopped: the scenario changed", "info")
         self._start_session(s)
+
+    def _load_learner(self, path: str) -> None:
+        s = load_session(path, self.make_agent)  # a LearnerFileError leaves the running session as it is
+        if self.recorder is not None:
+            self._close_recording()
+            self._say("recording stopped: the scenario changed", "info")
+        self._start_session(s)
+        self._say(f"loaded learner {path}: {s.note}", "info")
+
+    def _save_learner(self, path: str, replace: bool) -> dict:
+        from lab.learnerfile import save_learner
+        from lab.simstate import save_simulation
+
+        s = self.session
+        state = {"agent": s.agent.save(), "world": save_simulation(s.sim)}
+        run = {"session": {"trial_step": s.trial_step, "reward_sum": s.reward_sum, "trials": list(s.trials)}}
+        m = save_learner(path, s.agent, s.scenario, s.seed, {"steps": s.step, "trials": s.trial}, state=state,
+                         run=run, phase="session", replace=replace)
+        self._event(f"saved learner {path} ({_size(path)} bytes)")
+        return m
 
     # -- recording ------------------------------------------------------------------------------------
     def _start_recording(self, path: str) -> None:

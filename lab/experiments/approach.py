@@ -122,6 +122,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             paths.append(np.array(path))
             ctx.event(f"trial {trial}: {result} after {steps} steps")
             bar.update()
+    ctx.save_learner(agent, scenario, {"steps": sum(r["steps"] for r in rows), "trials": trials}, sim=sim)
     write_csv(ctx.out / "metrics.csv", rows)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))

@@ -32,12 +32,35 @@ class RunContext:
     out: Path
     progress: bool = True
     recorder: Recorder | None = None
+    checkpoint_every: int | None = None  # write out/learner.npz every this many steps or trials
+    resume: Any = None  # a lab.learnerfile.LearnerFile to continue from (lab run --resume)
+    saves: int = 0  # learner files written
+    save_s: float = 0.0  # seconds spent writing them
+    last_save_s: float = 0.0  # seconds the last one took
 
-    def bar(self, total: int, desc: str, unit: str = "step"):
+    def bar(self, total: int, desc: str, unit: str = "step", initial: int = 0):
         from tqdm import tqdm
 
         return tqdm(total=total, desc=desc, unit=unit, disable=not self.progress, dynamic_ncols=True,
-                    mininterval=0.5)
+                    mininterval=0.5, initial=initial)
+
+    def checkpoint_due(self, count: int) -> bool:
+        return bool(self.checkpoint_every) and count % self.checkpoint_every == 0
+
+    def save_learner(self, agent: Any, scenario: Any, counters: Mapping[str, int], *, sim: Any = None,
+                     run: Any = None, phase: str = "") -> Path:
+        """Write (atomically) out/learner.npz: the agent, its simulation and the experiment's progress."""
+        import time
+
+        from lab.learnerfile import FILE_NAME, save_learner
+
+        t0 = time.perf_counter()
+        path = self.out / FILE_NAME
+        save_learner(path, agent, scenario, scenario.run.seed, counters, sim=sim, run=run, phase=phase)
+        self.saves += 1
+        self.last_save_s = time.perf_counter() - t0
+        self.save_s += self.last_save_s
+        return path
 
     def record(self, step: Step, trial: int, learner: Mapping[str, Any] | None = None) -> None:
         if self.recorder is not None:

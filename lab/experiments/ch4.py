@@ -29,6 +29,7 @@ from lab.sim import Simulation, seeded
 from lab.world.physics import Pose
 
 BUDGET = "steps"
+RESUMABLE = True  # lab run --resume continues the exploration from a learner file
 
 CHECKPOINTS = (1000, 2000, 3000, 4000, 5000, 6000, 7000, 8000, 9000, 10000, 20000, 30000, 40000, 50000,
                60000, 70000, 80000, 90000, 100000, 200000)
@@ -114,18 +115,36 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     agent = make_agent(scenario, agent_rng)
     # -- phase 1: random exploration, learning and self-organisation ---------------------------------------
     t0 = time.perf_counter()
-    if cfg.target_first:
-        step = sim.reset(robot=_target_pose(cfg))
-        agent.begin_trial(step)
-        agent.prepare_task(agent.obs)
-    step = sim.reset()
-    agent.begin_trial(step)
-    rows, checkpoints = [], {}
-    visits = np.zeros(agent.space.n)
-    counts = {"added": 0, "moved": 0, "deleted": 0}
     keep = {c for c in CHECKPOINTS if c <= steps} | {steps}
-    with ctx.bar(steps, f"{scenario.name}: exploring") as bar:
-        for i in range(1, steps + 1):
+    if ctx.resume is not None:  # lab run --resume: the learner, its world and this loop's progress
+        from lab.simstate import restore_simulation
+
+        agent.restore(ctx.resume.agent)
+        restore_simulation(sim, ctx.resume.world)
+        prog = ctx.resume.run
+        start, step = ctx.resume.steps, sim.last
+        rows = [r for r in prog["rows"] if r["step"] % cfg.log_every == 0]
+        checkpoints = {k: v for k, v in prog["checkpoints"].items() if k in keep}
+        visits, counts = prog["visits"], prog["counts"]
+        t0 -= prog["explore_s"]
+    else:
+        if cfg.target_first:
+            step = sim.reset(robot=_target_pose(cfg))
+            agent.begin_trial(step)
+            agent.prepare_task(agent.obs)
+        step = sim.reset()
+        agent.begin_trial(step)
+        start, rows, checkpoints = 0, [], {}
+        visits = np.zeros(agent.space.n)
+        counts = {"added": 0, "moved": 0, "deleted": 0}
+
+    def save(i: int, phase: str) -> None:
+        ctx.save_learner(agent, scenario, {"steps": i, "trials": 0}, sim=sim, phase=phase, run={
+            "rows": rows, "checkpoints": checkpoints, "visits": visits, "counts": counts,
+            "explore_s": time.perf_counter() - t0})
+
+    with ctx.bar(steps, f"{scenario.name}: exploring", initial=start) as bar:
+        for i in range(start + 1, steps + 1):
             step = sim.step(agent.act(step))
             s0 = agent.h.state[0]
             if s0 is not None:
@@ -143,6 +162,11 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             if i in keep:
                 checkpoints[i] = bottom_goals(agent)
             bar.update()
+            if i < steps and ctx.checkpoint_due(i):
+                save(i, "explore")
+    # the learner file: the learned system at the end of the exploration (the reaching task below does not
+    # change it; `lab run --resume` continues the exploration from here, `lab serve --load` opens it)
+    save(steps, "explore")
     explore_s = time.perf_counter() - t0
     modules = agent.modules_per_layer()
     cover = coverage(agent, visits)  # every state that was ever a neighbour of the situation
@@ -161,7 +185,17 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
                                             "readings", "target_state", "target_module_goal", "end_pose")},
             "coverage": cover, "coverage_experienced": cover_experienced, "layers": layers, "events": counts,
-            "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2)}
+            "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2),
+            "learner_file": learner_file_summary(ctx)}
+
+
+def learner_file_summary(ctx: RunContext) -> dict:
+    """The learner file written: its size and how long the writes took (the last one alone, and all)."""
+    from lab.learnerfile import FILE_NAME
+
+    path = ctx.out / FILE_NAME
+    return {"path": str(path), "bytes": path.stat().st_size if path.exists() else None, "saves": ctx.saves,
+            "last_save_s": round(ctx.last_save_s, 3), "save_s_total": round(ctx.save_s, 3)}
 
 
 def _scalars(agent: Ch4Agent) -> dict:

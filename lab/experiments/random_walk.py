@@ -108,6 +108,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
                     frames[s.step] = {k: v.image for k, v in st.percept.views.items()}
             rows.append(row)
             bar.update()
+    ctx.save_learner(walk, scenario, {"steps": steps, "trials": 0}, sim=sim)
     write_csv(ctx.out / "metrics.csv", rows)
     _figures(scenario, rows, frames, ctx)
     return {"steps": steps, "seen_fraction": {k: v / steps for k, v in seen.items()},

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import viser
 
-from lab.runtime import AgentFactory, Runtime, StartRecording, default_agent
+from lab.runtime import AgentFactory, LoadLearner, Runtime, StartRecording, default_agent
 from lab.server.dashboard import Dashboard
 
 DEFAULT_SCENARIO = "random-walk"
@@ -42,12 +42,14 @@ class LabServer:
 
 def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
           seed: int | None = None, *, make_agent: AgentFactory = default_agent, mode: str = "realtime",
-          rate_hz: float = 15.0, record_dir: Path | None = None) -> LabServer:
+          rate_hz: float = 15.0, record_dir: Path | None = None, load: Path | None = None) -> LabServer:
     """Build the runtime (validating the scenario first), start viser, the dashboard and the loop."""
     # The loop thread is pure Python and CPU-bound; with the default 5 ms GIL switch interval every GIL
     # hand-back of the dashboard and viser threads (each numpy / OpenCV call) waits up to 5 ms behind it.
     sys.setswitchinterval(0.001)
     runtime = Runtime(scenario or DEFAULT_SCENARIO, seed, make_agent=make_agent, mode=mode)
+    if load is not None:  # a saved learner: its scenario and state (a bad file stops here, one line)
+        runtime.apply(LoadLearner(str(load)))
     if record is not None:
         runtime.apply(StartRecording(str(record)))  # before the loop starts: same thread, no race
     server = viser.ViserServer(host=host, port=port, label="lab", verbose=False)
@@ -58,13 +60,13 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
 
 
 def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
-          seed: int | None = None) -> int:
+          seed: int | None = None, load: Path | None = None) -> int:
     """Serve the dashboard until Ctrl-C (or SIGTERM); the recording is flushed and closed on the way out."""
     if host not in LOCAL_HOSTS:
         sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address can control "
                          f"the lab\n")
     Path("runs").mkdir(exist_ok=True)
-    lab = start(scenario, host, port, record, seed)
+    lab = start(scenario, host, port, record, seed, load=load)
     if lab.port != port:
         sys.stderr.write(f"lab: port {port} is busy; using {lab.port}\n")
     print(f"lab: serving {lab.runtime.frame.scenario.name} at {lab.url}  (Ctrl-C stops)", flush=True)
