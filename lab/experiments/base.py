@@ -48,7 +48,7 @@ class RunContext:
         return bool(self.checkpoint_every) and count % self.checkpoint_every == 0
 
     def save_learner(self, agent: Any, scenario: Any, counters: Mapping[str, int], *, sim: Any = None,
-                     run: Any = None, phase: str = "") -> Path:
+                     run: Any = None, phase: str = "", state: Mapping[str, Any] | None = None) -> Path:
         """Write (atomically) out/learner.npz: the agent, its simulation and the experiment's progress."""
         import time
 
@@ -56,7 +56,7 @@ class RunContext:
 
         t0 = time.perf_counter()
         path = self.out / FILE_NAME
-        save_learner(path, agent, scenario, scenario.run.seed, counters, sim=sim, run=run, phase=phase)
+        save_learner(path, agent, scenario, scenario.run.seed, counters, sim=sim, run=run, phase=phase, state=state)
         self.saves += 1
         self.last_save_s = time.perf_counter() - t0
         self.save_s += self.last_save_s

@@ -38,6 +38,7 @@ from lab.world.field import build_field
 from lab.world.physics import Pose, WorldSnapshot
 
 BUDGET = "trials"
+RESUMABLE = True  # lab run --resume continues the trials from a learner file
 VARIED = {"optimal_rate": "rate of optimal action", "fit_threshold": "fitting threshold"}
 
 
@@ -228,8 +229,30 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     keep = set(range(min(k, trials))) | set(range(max(trials - k, 0), trials))
     snap_at = set(np.linspace(0, trials, cfg.snapshots).round().astype(int).tolist()) if cfg.snapshots else set()
     n_agents = sum(1 + (b is not None) for _, _, b in tracks)
-    with ctx.bar(trials * n_agents, scenario.name, unit="trial") as bar:
-        for trial in range(trials):
+    start = 0
+    if ctx.resume is not None:  # lab run --resume: every track's learner, world and rows
+        start = ctx.resume.trials
+        saved_tracks = list(ctx.resume.run["tracks"])
+        saved_tracks[0] = {**saved_tracks[0], "learner": {**saved_tracks[0]["learner"], "agent": ctx.resume.agent,
+                                                          "world": ctx.resume.world}}
+        for (_label, learner, base), saved in zip(tracks, saved_tracks, strict=True):
+            for track, st in ((learner, saved["learner"]), (base, saved["baseline"])):
+                if track is not None:
+                    _restore_track(track, st, keep)
+
+    def save(done: int) -> None:
+        first = tracks[0][1]
+        run = {"tracks": [{"learner": _track_state(learner), "baseline": None if base is None else _track_state(base)}
+                          for _label, learner, base in tracks]}
+        top = run["tracks"][0]["learner"]  # the file's learner and world: stored once, at the top level
+        state = {"agent": top.pop("agent"), "world": top.pop("world")}
+        ctx.save_learner(first.agent, scenario, {"steps": sum(r["steps"] for r in first.rows), "trials": done},
+                         state=state, run=run, phase="trials")
+
+    with ctx.bar(trials * n_agents, scenario.name, unit="trial", initial=start * n_agents) as bar:
+        for trial in range(start, trials):
+            if trial > start and ctx.checkpoint_due(trial):
+                save(trial)
             for label, learner, base in tracks:
                 for track in (learner, base):
                     if track is None:
@@ -254,6 +277,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
                 if ctx.recorder is not None:
                     ctx.event(f"{label or 'learner'} trial {trial}: {row['result']} after {row['steps']} steps, "
                               f"{row['n_states']} states")
+    save(trials)  # the learner file (before the last projection: a resumed run takes it again)
     if cfg.snapshots:
         for _label, learner, _base in tracks:
             _keep_projection(learner, trials)
@@ -279,6 +303,23 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     out["steps"] = int(sum(s["steps"] + (s.get("baseline") or {}).get("steps", 0) for s in summaries.values()))
     _figures(scenario, tracks, ctx)
     return out
+
+
+def _track_state(track: _Track) -> dict[str, Any]:
+    from lab.simstate import save_simulation
+
+    return {"agent": track.agent.save(), "world": save_simulation(track.sim), "rows": track.rows,
+            "paths": track.paths, "projections": track.projections}
+
+
+def _restore_track(track: _Track, st: dict[str, Any], keep: set[int]) -> None:
+    from lab.simstate import restore_simulation
+
+    track.agent.restore(st["agent"])
+    restore_simulation(track.sim, st["world"])
+    track.rows = list(st["rows"])
+    track.paths = {t: p for t, p in st["paths"].items() if t in keep}
+    track.projections = [tuple(p) for p in st["projections"]]
 
 
 def _keep_projection(track: _Track, trial: int) -> None:
