@@ -39,9 +39,11 @@ import math
 import os
 import platform
 import subprocess
+import struct
 import sys
 import time
 import zipfile
+import zlib
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -378,9 +380,15 @@ def _open(p: Path, full: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     if not p.is_file():
         raise bad("not a file")
     try:
+        with open(p, "rb") as fh:
+            magic = fh.read(6)
+        if magic.startswith(b"\x93NUMPY"):
+            raise bad("not a learner file (a plain .npy array, not an archive)")
+        if not magic.startswith(b"PK\x03\x04"):
+            raise bad("not a learner file (not a zip archive)" if magic else "empty (0 bytes)")
         with np.load(p, allow_pickle=False) as npz:
             if not isinstance(npz, np.lib.npyio.NpzFile):
-                raise bad("not a learner file (a plain .npy array, not an archive)")
+                raise bad("not a learner file (not an archive)")
             if "manifest.json" not in npz.files:
                 raise bad("not a learner file (no manifest.json inside)")
             manifest = json.loads(npz["manifest.json"])
@@ -396,7 +404,7 @@ def _open(p: Path, full: bool) -> tuple[dict[str, Any], dict[str, Any]]:
             state = _decode(structure, packs)
     except LearnerFileError:
         raise
-    except (zipfile.BadZipFile, EOFError) as e:
+    except (zipfile.BadZipFile, EOFError, zlib.error, struct.error, NotImplementedError) as e:
         raise bad(f"truncated or corrupt ({e})") from None
     except OSError as e:
         raise bad(f"cannot read ({e.strerror or e})") from None
