@@ -231,7 +231,7 @@ def _resume(args: argparse.Namespace, scenario, module, budget: str) -> int:
         raise UserError(f"{what}: --set does not apply; a resumed run keeps the configuration of its file")
     if args.seeds is not None:
         raise UserError(f"{what}: --seeds does not apply; resume one run folder at a time")
-    f = read_learner(args.resume, expect_scenario=scenario.name)
+    f = read_learner(args.resume, expect_scenario=scenario.name, expect_kind=getattr(module, "AGENT_KIND", None))
     m = f.manifest
     if args.seed is not None and args.seed != m["seed"]:
         raise UserError(f"{what}: --seed {args.seed}: the run in the file has seed {m['seed']}")

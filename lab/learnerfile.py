@@ -38,8 +38,8 @@ import json
 import math
 import os
 import platform
-import subprocess
 import struct
+import subprocess
 import sys
 import time
 import zipfile

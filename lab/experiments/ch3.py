@@ -39,6 +39,7 @@ from lab.world.physics import Pose, WorldSnapshot
 
 BUDGET = "trials"
 RESUMABLE = True  # lab run --resume continues the trials from a learner file
+AGENT_KIND = "ch3"  # the agent kind its learner files hold (SegmentingLearner.name)
 VARIED = {"optimal_rate": "rate of optimal action", "fit_threshold": "fitting threshold"}
 
 

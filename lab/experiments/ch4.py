@@ -30,6 +30,7 @@ from lab.world.physics import Pose
 
 BUDGET = "steps"
 RESUMABLE = True  # lab run --resume continues the exploration from a learner file
+AGENT_KIND = "ch4"  # the agent kind its learner files hold (Ch4Agent.name)
 
 CHECKPOINTS = (1000, 2000, 3000, 4000, 5000, 6000, 7000, 8000, 9000, 10000, 20000, 30000, 40000, 50000,
                60000, 70000, 80000, 90000, 100000, 200000)
