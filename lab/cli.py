@@ -154,6 +154,9 @@ def _run_scenario(scenario, out: Path, progress: bool, record: Path | None, chec
                "wall_s": round(time.perf_counter() - t0, 3)}
     if record is not None:
         summary["recording"] = str(record)
+    from lab.provenance import provenance
+
+    summary["provenance"] = provenance(scenario)
     write_json(out / "summary.json", summary)
     return summary
 
@@ -212,8 +215,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     ctx = RunContext(out, progress=False)
     agg = getattr(module, "aggregate", None)
     combined = agg(summaries, ctx) if agg else _mean_summary(summaries)
+    from lab.provenance import provenance
+
     combined = {"scenario": scenario.name, **combined, "seeds": summaries,
-                "wall_s": round(time.perf_counter() - t0, 3)}
+                "wall_s": round(time.perf_counter() - t0, 3), "provenance": provenance(scenario)}
     write_json(out / "summary.json", combined)
     _print_summary(combined, out)
     return 0
