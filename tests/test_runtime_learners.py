@@ -53,3 +53,67 @@ def test_bad_files_leave_the_running_learner_untouched(ch4_live, tmp_path):
         assert rt.session is session and rt.session.agent is agent and rt.session.step == step, name
     np.testing.assert_array_equal(rt.session.agent.h.layers[0].Q, q)
     assert read_manifest(good)["steps"] == step
+
+
+# -- the dashboard's Save / Load panel: names from a browser, never paths -------------------------------------
+
+
+@pytest.fixture
+def panel(tmp_path):
+    import viser
+
+    from lab.server.learners import LearnerFilesPanel
+
+    rt = Runtime("random-walk", seed=0, mode="paused")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    sent = []
+
+    def send(cmd, event=None):
+        sent.append(cmd)
+        fut = rt.submit(cmd)
+        rt.advance(0)  # applies the queued command on this thread (the loop thread is not running)
+        return fut
+
+    p = LearnerFilesPanel(server.gui, rt, send, tmp_path / "runs")
+    yield p, rt, sent, tmp_path / "runs"
+    server.stop()
+
+
+def test_save_takes_a_plain_name_and_never_overwrites(panel):
+    p, rt, sent, runs = panel
+    for bad in ("../evil.npz", "/tmp/evil.npz", "a/b.npz", ".hidden.npz", "x.txt", "", "~/.npz"):
+        assert p.save(bad) is None, bad
+        assert not any(isinstance(c, SaveLearner) for c in sent), bad
+    assert not (runs.parent / "evil.npz").exists()
+    fut = p.save("mine")
+    assert fut.exception() is None and (runs / "learners" / "mine.npz").is_file()
+    assert p.pick.value == "saved: mine.npz" and p.name.value != "mine.npz"
+    before = (runs / "learners" / "mine.npz").read_bytes()
+    fut = p.save("mine.npz")
+    assert isinstance(fut.exception(), UserError) and "already exists" in str(fut.exception())
+    assert (runs / "learners" / "mine.npz").read_bytes() == before
+    assert p.name.value == "mine-2.npz"  # the next free name is proposed
+
+
+def test_load_takes_only_an_entry_the_server_listed(panel, tmp_path):
+    p, rt, sent, runs = panel
+    p.save("first")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    rt.apply(SaveLearner(str(outside / "learner.npz")))
+    (runs / "linked").symlink_to(outside)  # a link out of runs/ is not offered
+    (runs / "learners" / "link.npz").symlink_to(outside / "learner.npz")
+    p.refresh_list()
+    assert set(p.pick.options) == {"saved: first.npz"}
+    n = len(sent)
+    for bad in ("run: linked", "saved: link.npz", "saved: ../outside/learner.npz", str(outside / "learner.npz"), 3):
+        assert p.load(bad) is None
+        assert not any(isinstance(c, LoadLearner) for c in sent[n:]), bad
+    # a corrupt saved file is listed (by name) but refused on load, and the running learner stays
+    (runs / "learners" / "broken.npz").write_bytes(b"PK\x03\x04 broken")
+    p.refresh_list()
+    session = rt.session
+    fut = p.load("saved: broken.npz")
+    assert isinstance(fut.exception(), UserError) and "broken.npz: truncated or corrupt" in str(fut.exception())
+    assert rt.session is session
+    assert p.load("saved: first.npz").exception() is None and rt.session is not session

@@ -40,6 +40,7 @@ from lab.runtime import (
 from lab.sense.senses import SetCameraNoise
 from lab.server.draw import annotate
 from lab.server.field3d import FieldScene
+from lab.server.learners import LearnerFilesPanel
 from lab.server.views import view_for
 from lab.world import commands as wc
 
@@ -143,6 +144,8 @@ class Dashboard:
                 title="reward per step (recent)", scales=self._reward_scales(f), aspect=2.5)
         with tabs.add_tab("Learner", viser.Icon.BRAIN):
             self.learner_box = gui.add_folder("Learner", expand_by_default=True)
+            with gui.add_folder("Save / Load", expand_by_default=True):
+                self.learner_files = LearnerFilesPanel(gui, runtime, self._send, self.record_dir)
         with tabs.add_tab("World", viser.Icon.WORLD):
             sc = f.scenario
             self.floor_click = gui.add_dropdown("Floor click", ("place ball", "place robot", "nothing"),
