@@ -4,8 +4,8 @@ A learner file (``learner.npz``) is a zip archive that ``numpy.load(path, allow_
 
 * ``manifest.json`` -- what the file is: ``format`` ("lab-learner"), ``format_version``, ``lab_version``,
   ``commit``, the ``scenario`` (name, kind and its resolved configuration, every section), ``seed``,
-  ``steps`` and ``trials`` so far, the ``agent`` kind (``Agent.name``), the ``phase`` of the run, the
-  library versions and the machine;
+  ``steps`` and ``trials`` so far, the ``agent`` kind (``Agent.name``), the ``phase`` of the run and the
+  ``provenance`` (:func:`lab.provenance.environment`: versions, commit, libraries, machine);
 * ``state.json`` -- the structure of the saved state: nested dicts, lists, tuples, numbers and strings,
   with every numpy array replaced by a reference into a packed buffer;
 * ``pack/DTYPE.npy`` -- one flat array per dtype holding every array of the state (so thousands of small
@@ -37,9 +37,7 @@ import io
 import json
 import math
 import os
-import platform
 import struct
-import subprocess
 import sys
 import time
 import zipfile
@@ -190,25 +188,10 @@ def _decode(obj: Any, packs: Mapping[str, np.ndarray]) -> Any:
 # -- provenance -------------------------------------------------------------------------------------------
 
 
-def _commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
+def _provenance() -> dict[str, Any]:
+    from lab.provenance import environment
 
-
-def _libraries() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for name in ("numpy", "pymunk", "opencv-python-headless"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
+    return environment()
 
 
 def agent_kind(agent: Any) -> str:
@@ -238,14 +221,15 @@ def save_learner(path: str | Path, agent: Any, scenario: Any, seed: int, counter
     state = dict(state)
     if run is not None:
         state["run"] = run
+    env = _provenance()
     manifest = {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "lab_version": _lab_version(), "commit": _commit(),
+        "format": FORMAT, "format_version": FORMAT_VERSION, "lab_version": _lab_version(),
+        "commit": (env.get("git") or {}).get("commit"),
         "scenario": {"name": scenario.name, "kind": scenario.scenario.kind, "path": str(scenario.path),
                      "config": _jsonable(scenario.to_dict())},
         "seed": int(seed), "steps": int(counters.get("steps", 0)), "trials": int(counters.get("trials", 0)),
         "agent": {"kind": agent_kind(agent)}, "phase": phase, "parts": sorted(state),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "libraries": _libraries(),
-        "machine": {"node": platform.node(), "platform": platform.platform()},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "provenance": env,
     }
     pk = _Packer()
     structure = _encode(state, pk, "state")
