@@ -273,7 +273,7 @@ def load_session(path: str | Path, make_agent: AgentFactory = default_agent) -> 
                                f"{str(e)[:60]})") from None
     s = Session(scenario, seed, sim, agent, describe(m))
     s.step, s.trial = f.steps, f.trials
-    if f.world is not None and sim.last is not None:
+    if f.world is not None and sim.last is not None and not sim.last.outcome.done:  # else a new trial starts
         s.last = sim.last
         if exact is False:
             s.note += " (the world continues from a nearby state: its replay did not end bit-exact)"

@@ -117,3 +117,17 @@ def test_load_takes_only_an_entry_the_server_listed(panel, tmp_path):
     assert isinstance(fut.exception(), UserError) and "broken.npz: truncated or corrupt" in str(fut.exception())
     assert rt.session is session
     assert p.load("saved: first.npz").exception() is None and rt.session is not session
+
+
+def test_a_ch3_run_file_opens_live_with_its_trial_count_and_a_new_trial(tmp_path):
+    from lab.cli import main
+
+    out = tmp_path / "ch3"
+    assert main(["run", "ch3-shoot", "--trials", "2", "--set", "task.time_limit=2.0", "--set", "baseline.enabled=false",
+                 "--set", "ch3.snapshots=0", "--out", str(out), "--no-progress"]) == 0
+    rt = Runtime("random-walk", seed=0, mode="paused")
+    rt.apply(LoadLearner(str(out)))
+    f = rt.frame
+    assert (f.scenario.name, f.trial, f.agent_name, f.trial_step) == ("ch3-shoot", 2, "ch3", 0)
+    assert rt.session.agent.trial == 2 and not f.last.outcome.done  # the saved trial had ended: a new one
+    assert rt.advance(20).step == f.step + 20
