@@ -87,17 +87,27 @@ def test_save_takes_a_plain_name_and_never_overwrites(panel):
     assert not (runs.parent / "evil.npz").exists()
     fut = p.save("mine")
     assert fut.exception() is None and (runs / "learners" / "mine.npz").is_file()
-    assert p.pick.value == "saved: mine.npz" and p.name.value != "mine.npz"
+    _wait(lambda: p.pick.value == "saved: mine.npz" and p.name.value != "mine.npz")
     before = (runs / "learners" / "mine.npz").read_bytes()
     fut = p.save("mine.npz")
     assert isinstance(fut.exception(), UserError) and "already exists" in str(fut.exception())
     assert (runs / "learners" / "mine.npz").read_bytes() == before
-    assert p.name.value == "mine-2.npz"  # the next free name is proposed
+    _wait(lambda: p.name.value == "mine-2.npz")  # the next free name is proposed
+
+
+def _wait(cond, timeout: float = 10.0) -> None:
+    import time
+
+    t0 = time.monotonic()
+    while not cond():
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(0.01)
 
 
 def test_load_takes_only_an_entry_the_server_listed(panel, tmp_path):
     p, rt, sent, runs = panel
     p.save("first")
+    _wait(lambda: p.pick.value == "saved: first.npz")
     outside = tmp_path / "outside"
     outside.mkdir()
     rt.apply(SaveLearner(str(outside / "learner.npz")))

@@ -10,6 +10,7 @@ next free one).
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -41,6 +42,11 @@ def listing(runs: Path) -> dict[str, Path]:
                 if f.suffix == ".npz" and f.is_file() and not f.is_symlink() and _plain(f.name, ".npz"):
                     found.append((f.stat().st_mtime, f"saved: {f.name}", f))
     return {label: path for _, label, path in sorted(found, reverse=True)}
+
+
+def _off_loop(fn: Callable[..., Any], *args: Any) -> bool:
+    threading.Thread(target=fn, args=args, name="lab-learner-files", daemon=True).start()
+    return True
 
 
 def _plain(name: str, suffix: str) -> bool:
@@ -115,8 +121,8 @@ class LearnerFilesPanel:
         except UserError as e:
             return self._refuse(e, event)
         fut = self.send(SaveLearner(str(path), replace=False), event)
-        if fut is not None:
-            fut.add_done_callback(lambda f: self._saved(f, path, event))
+        if fut is not None:  # the future completes on the loop thread: the page is updated off it
+            fut.add_done_callback(lambda f: _off_loop(self._saved, f, path, event))
         return fut
 
     def _saved(self, fut: Future, path: Path, event: Any) -> None:
@@ -135,7 +141,8 @@ class LearnerFilesPanel:
                                           "(press Refresh)"), event)
         fut = self.send(LoadLearner(str(path)), event)
         if fut is not None:
-            fut.add_done_callback(lambda f: f.exception() is None and self._tell(event, "Loaded", str(path)))
+            fut.add_done_callback(lambda f: f.exception() is None and _off_loop(self._tell, event, "Loaded",
+                                                                                 str(path)))
         return fut
 
     def _refuse(self, e: UserError, event: Any) -> None:
