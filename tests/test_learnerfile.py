@@ -129,6 +129,24 @@ def test_ch4_hierarchy_of_several_layers_round_trip(tmp_path):
         np.testing.assert_array_equal(a.Q, b.Q)
 
 
+def test_ch4_round_trip_while_pursuing_a_target(tmp_path):
+    from lab.agent import SetTarget
+
+    sc = load_scenario("ch4-navigate", FAST)
+    agent = ch4.make_agent(sc, np.random.default_rng(3))
+    world = ToyWorld(1)
+    drive(agent, world, 3000)
+    agent.handle(SetTarget(centroids={"omni/goal": (0.5, 0.25)}))
+    drive(agent, world, 60)  # the strategy holds a module, may have found some unable
+    save_learner(tmp_path / "p.npz", agent, sc, 0, {"steps": 3060, "trials": 0})
+    other = ch4.make_agent(sc, np.random.default_rng(5))
+    other.restore(load_learner(tmp_path / "p.npz")[0])
+    w2 = ToyWorld(1)
+    w2.bearing, w2.dist = world.bearing, world.dist
+    assert np.array_equal(drive(agent, world, 500), drive(other, w2, 500))
+    assert list(agent.events) == list(other.events)
+
+
 def test_ch3_round_trip_mid_trial_next_1000_steps_identical(tmp_path):
     sc, sim, agent = _agent_sim("ch3-shoot", ["task.time_limit=4.0"], seed=2, factory=ch3.make_agent)
     for _ in range(3):

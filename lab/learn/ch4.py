@@ -417,7 +417,10 @@ class Ch4Agent:
                 "epsilon": self.epsilon, "learning": self.learning, "obs": obs_state(self.obs),
                 "target_obs": obs_state(self.target_obs), "step_count": self.step_count,
                 "last_action": None if la is None else (la.idx.copy(), la.w.copy()),
-                "last_torques": self.last_torques.copy(), "events": list(self.events)}
+                "last_torques": self.last_torques.copy(), "events": list(self.events),
+                "strategy": {"unable": {k: sorted(v) for k, v in self.strategy.unable.items()},
+                             "region": self.strategy._region, "watch": self.strategy._watch,
+                             "hold": self.strategy._hold, "control": self._control}}
 
     def restore(self, state: dict[str, Any]) -> None:
         def obs_of(o):
@@ -437,3 +440,10 @@ class Ch4Agent:
         self._action_key = None
         self.last_torques = np.array(state["last_torques"], float)
         self.events = deque(state["events"], maxlen=50)
+        st = state.get("strategy")  # the task strategy's progress (a target pursued when it was saved)
+        if st is not None:
+            self.strategy.unable = {int(k): set(v) for k, v in st["unable"].items()}
+            self.strategy._region = st["region"]
+            self.strategy._watch = None if st["watch"] is None else tuple(st["watch"])
+            self.strategy._hold = None if st["hold"] is None else tuple(st["hold"])
+            self._control = None if st["control"] is None else tuple(st["control"])
