@@ -144,6 +144,9 @@ def _run_scenario(scenario, out: Path, progress: bool, record: Path | None, chec
         recorder = FileRecorder(record, scenario)
     ctx = RunContext(out, progress=progress and scenario.run.progress, recorder=recorder,
                      checkpoint_every=checkpoint_every, resume=resume)
+    from lab.provenance import environment
+
+    environment()  # read once (git, versions) before the run: learner files and the summary reuse it
     t0 = time.perf_counter()
     try:
         summary = module.run(scenario, ctx)

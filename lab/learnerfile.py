@@ -55,7 +55,8 @@ from lab.errors import UserError
 FORMAT = "lab-learner"
 FORMAT_VERSION = 1
 FILE_NAME = "learner.npz"
-_TAGS = ("$a", "$s", "$t", "$q", "$set", "$map", "$dc", "$f")
+_TAGS = ("$a", "$s", "$t", "$q", "$set", "$map", "$dc", "$f", "$cols")
+_COLUMNS_FROM = 16  # a list of at least this many equal-length tuples is stored column by column
 
 
 class LearnerFileError(UserError):
@@ -127,9 +128,10 @@ def _encode(obj: Any, pk: _Packer, where: str) -> Any:
     if isinstance(obj, tuple):
         return {"$t": [_encode(v, pk, f"{where}[{i}]") for i, v in enumerate(obj)]}
     if isinstance(obj, list):
-        return [_encode(v, pk, f"{where}[{i}]") for i, v in enumerate(obj)]
+        return _columns(obj, pk, where) or [_encode(v, pk, f"{where}[{i}]") for i, v in enumerate(obj)]
     if isinstance(obj, deque):
-        return {"$q": [_encode(v, pk, f"{where}[{i}]") for i, v in enumerate(obj)], "maxlen": obj.maxlen}
+        items = _columns(list(obj), pk, where) or [_encode(v, pk, f"{where}[{i}]") for i, v in enumerate(obj)]
+        return {"$q": items, "maxlen": obj.maxlen}
     if isinstance(obj, (set, frozenset)):
         return {"$set": [_encode(v, pk, f"{where}{{}}") for v in obj]}
     if isinstance(obj, Mapping):
@@ -146,6 +148,54 @@ def _encode(obj: Any, pk: _Packer, where: str) -> Any:
         return {"$dc": name, "f": {f.name: _encode(getattr(obj, f.name), pk, f"{where}.{f.name}")
                                    for f in dataclasses.fields(obj)}}
     raise TypeError(f"{where}: a {type(obj).__name__} cannot be saved in a learner file")
+
+
+def _columns(items: list, pk: _Packer, where: str) -> dict | None:
+    """A long list of equal-length tuples (e.g. a transition record) as columns: one flat array per column of
+    arrays (plus their shapes), of ints or of floats; None if the list is not like that."""
+    if len(items) < _COLUMNS_FROM or not isinstance(items[0], tuple):
+        return None
+    width = len(items[0])
+    if not all(type(t) is tuple and len(t) == width for t in items):
+        return None
+    cols = []
+    for j in range(width):
+        col = [t[j] for t in items]
+        first = col[0]
+        if isinstance(first, np.ndarray) and all(isinstance(v, np.ndarray) and v.dtype == first.dtype
+                                                 and v.ndim == first.ndim for v in col):
+            shapes = np.array([v.shape for v in col], np.int64).reshape(len(col), first.ndim)
+            flat = np.concatenate([v.reshape(-1) for v in col]) if col else np.zeros(0, first.dtype)
+            cols.append({"a": [pk.add(flat, where), pk.add(shapes, where)]})
+        elif all(type(v) is int for v in col):
+            cols.append({"i": pk.add(np.array(col, np.int64), where)})
+        elif all(type(v) is float for v in col):
+            cols.append({"f": pk.add(np.array(col, np.float64), where)})
+        else:
+            return None
+    return {"$cols": cols, "n": len(items)}
+
+
+def _uncolumns(obj: dict, packs: Mapping[str, np.ndarray]) -> list:
+    n = int(obj["n"])
+    cols: list[list] = []
+    for c in obj["$cols"]:
+        if "a" in c:
+            flat = _decode({"$a": c["a"][0]}, packs)
+            shapes = _decode({"$a": c["a"][1]}, packs)  # (n, ndim)
+            ends = np.cumsum(np.prod(shapes, axis=1))
+            if n and ends[-1] != flat.size:
+                raise ValueError("column sizes do not match their data")
+            starts = ends - np.prod(shapes, axis=1)
+            cols.append([flat[a:b].reshape(sh).copy() for a, b, sh in zip(starts.tolist(), ends.tolist(),
+                                                                          map(tuple, shapes.tolist()), strict=True)])
+        elif "i" in c:
+            cols.append(_decode({"$a": c["i"]}, packs).tolist())
+        else:
+            cols.append(_decode({"$a": c["f"]}, packs).tolist())
+        if len(cols[-1]) != n:
+            raise ValueError("a column of the wrong length")
+    return [tuple(row) for row in zip(*cols, strict=True)] if cols else [() for _ in range(n)]
 
 
 def _decode(obj: Any, packs: Mapping[str, np.ndarray]) -> Any:
@@ -167,8 +217,11 @@ def _decode(obj: Any, packs: Mapping[str, np.ndarray]) -> Any:
         return a[()] if tag == "$s" else a
     if tag == "$t":
         return tuple(_decode(x, packs) for x in v)
+    if tag == "$cols":
+        return _uncolumns(obj, packs)
     if tag == "$q":
-        return deque((_decode(x, packs) for x in v), maxlen=obj.get("maxlen"))
+        items = _uncolumns(v, packs) if isinstance(v, dict) else [_decode(x, packs) for x in v]
+        return deque(items, maxlen=obj.get("maxlen"))
     if tag == "$set":
         return {_decode(x, packs) for x in v}
     if tag == "$map":

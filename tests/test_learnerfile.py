@@ -49,7 +49,20 @@ def test_nested_values_come_back_with_their_types():
            "big": 2**127 + 3, "d": deque([1, 2], maxlen=5), "s": {(1, 2), (3, 4)},
            "split": SplitEvent(1, 2, 3, 4, "model", None, 5, 6, np.eye(2)),
            "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)), "big_endian": np.arange(3, dtype=">f8")}
+    rng = np.random.default_rng(0)
+    rec = [(rng.integers(0, 9, k % 4), rng.random(k % 4), k, k / 7, np.array(k)) for k in range(40)]
+    assert "$cols" in _encode(rec, _Packer(), "rec")
+    obj["record"] = rec  # stored column by column: many small arrays cost a few buffers
+    obj["record_q"] = deque(rec[:30], maxlen=35)
+    obj["mixed"] = [(k, None if k % 2 else k) for k in range(20)]  # not columnar: stored item by item
     out = _round(obj)
+    for got in (out["record"], list(out["record_q"])):
+        assert len(got) == len(rec[:len(got)]) and isinstance(got[0], tuple)
+        for a, b in zip(got, rec, strict=False):
+            assert [type(x) for x in a] == [type(x) for x in b]
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert out["record_q"].maxlen == 35 and out["mixed"] == obj["mixed"]
     for k in ("q", "ids", "mask", "img", "empty", "i32", "fortran", "big_endian"):
         assert out[k].dtype == obj[k].dtype.newbyteorder("=") and out[k].shape == obj[k].shape
         np.testing.assert_array_equal(out[k], obj[k])
