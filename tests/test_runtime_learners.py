@@ -3,6 +3,8 @@ counts continued; bad files refused with the running learner untouched."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -126,6 +128,30 @@ def test_load_takes_only_an_entry_the_server_listed(panel, tmp_path):
     fut = p.load("saved: broken.npz")
     assert isinstance(fut.exception(), UserError) and "broken.npz: truncated or corrupt" in str(fut.exception())
     assert rt.session is session
+    # every kind of bad file, offered by name in runs/learners: refused from the page, the learner stays
+    import shutil
+
+    good = runs / "learners" / "first.npz"
+    cases = bad_files(good, tmp_path)
+    cases.append(("another agent kind", rewrite_manifest(good, tmp_path / "kind.npz", **{"agent.kind": "ch4"}),
+                  "holds a 'ch4' agent"))
+    for name, src, what in cases:
+        label = f"saved: bad-{name.replace(' ', '-')}.npz"
+        dst = runs / "learners" / label.removeprefix("saved: ")
+        if src.exists():
+            shutil.copyfile(src, dst)
+            p.refresh_list()
+            fut = p.load(label)
+            assert isinstance(fut.exception(), UserError), name
+            msg = str(fut.exception())
+            assert re.search(what.replace(str(src), ""), msg) and str(dst) in msg, (name, msg)
+            dst.unlink()
+        else:  # listed, then gone before Load
+            shutil.copyfile(good, dst)
+            p.refresh_list()
+            dst.unlink()
+            assert p.load(label) is None
+        assert rt.session is session, name
     assert p.load("saved: first.npz").exception() is None and rt.session is not session
 
 
