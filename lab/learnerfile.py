@@ -499,4 +499,8 @@ def describe(manifest: Mapping[str, Any]) -> str:
 
 
 if __name__ == "__main__":  # python -m lab.learnerfile FILE: print the manifest
-    print(json.dumps(read_manifest(sys.argv[1]), indent=1))
+    try:
+        print(json.dumps(read_manifest(sys.argv[1] if len(sys.argv) > 1 else FILE_NAME), indent=1))
+    except UserError as e:
+        sys.stderr.write(f"lab: error: {e}\n")
+        sys.exit(2)
