@@ -19,7 +19,7 @@ from tests.test_learnerfile import bad_files, rewrite_manifest
 
 CH4 = ["--set", "reach.starts=2", "--set", "reach.max_steps=150", "--no-progress"]
 CH3 = ["--set", "task.time_limit=4.0", "--set", "ch3.snapshots=3", "--no-progress"]
-VARY = ("wall_s", "explore_wall_s", "reach_wall_s", "learner_file", "resumed_from")
+VARY = ("wall_s", "explore_wall_s", "reach_wall_s", "learner_file", "resumed_from", "provenance")  # not results
 
 
 def lab(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
