@@ -94,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=_seed, default=None, help="seed of the session")
     v.add_argument("--load", type=Path, metavar="PATH",
                    help="open a saved learner (a learner.npz or a run folder) and its scenario")
+
+    from lab.sweep.command import add_parser as add_sweep_parser
+
+    add_sweep_parser(sub)
     return p
 
 
@@ -320,10 +324,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
                  **({"load": args.load} if args.load is not None else {}))
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from lab.sweep.command import cmd
+
+    return cmd(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve}[
+        return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve,
+                "sweep": cmd_sweep}[
             args.command](args)
     except UserError as e:
         sys.stderr.write(f"lab: error: {e}\n")
