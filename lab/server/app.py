@@ -13,7 +13,7 @@ import viser
 
 from lab.errors import UserError
 from lab.paths import recording_target
-from lab.runtime import AgentFactory, Runtime, StartRecording, default_agent
+from lab.runtime import AgentFactory, LoadLearner, Runtime, StartRecording, default_agent
 from lab.server.dashboard import Dashboard
 from lab.server.guard import Access, GuiChecks, MessageGuard, guarded_viser, origins, probe_port
 
@@ -88,7 +88,7 @@ class LabServer:
 def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
           seed: int | None = None, *, make_agent: AgentFactory = default_agent, mode: str = "realtime",
           rate_hz: float = 15.0, record_dir: Path | None = None, token: bool | str = True,
-          allow_origins: tuple[str, ...] = (), log=None) -> LabServer:
+          load: Path | None = None,           allow_origins: tuple[str, ...] = (), log=None) -> LabServer:
     """Build the runtime (validating the scenario first), start viser (behind the access checks and the
     message guard of :mod:`lab.server.guard`), the dashboard and the loop. ``token``: True for a fresh
     random token, a string for that one, False for none (``--no-token``)."""
@@ -99,6 +99,8 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
         record = recording_target(Path(record))
     port = probe_port(host, port)
     runtime = Runtime(scenario or DEFAULT_SCENARIO, seed, make_agent=make_agent, mode=mode)
+    if load is not None:  # a saved learner: its scenario and state (a bad file stops here, one line)
+        runtime.apply(LoadLearner(str(load)))
     if record is not None:
         runtime.apply(StartRecording(str(record)))  # before the loop starts: same thread, no race
     access = Access(host, port, allow_origins=origins(allow_origins), log=log)
@@ -120,7 +122,7 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
 
 def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
           seed: int | None = None, *, record_dir: Path | None = None, token: bool = True,
-          allow_origins: tuple[str, ...] = ()) -> int:
+          allow_origins: tuple[str, ...] = (), load: Path | None = None) -> int:
     """Serve the dashboard until Ctrl-C (or SIGTERM); the recording is flushed and closed on the way out."""
     if record_dir is not None and (record_dir.exists() and not record_dir.is_dir()):
         raise UserError(f"--record-dir {record_dir}: is a file, not a folder")
@@ -130,7 +132,7 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
         sys.stderr.write(line + "\n")
 
     lab = start(scenario, host, port, record, seed, record_dir=record_dir, token=token,
-                allow_origins=allow_origins, log=log)
+                allow_origins=allow_origins, log=log, load=load)
     if host not in LOCAL_HOSTS:
         sys.stderr.write(f"lab: warning: listening on {host}: anyone who can reach this address and has the "
                          f"token can control the lab{'' if token else ' (--no-token: anyone at all)'}\n")

@@ -51,6 +51,7 @@ from lab.sense.senses import SetCameraNoise
 from lab.server.draw import annotate
 from lab.server.field3d import FieldScene
 from lab.server.guard import SEED_MAX, GuiChecks, check_integer
+from lab.server.learners import LearnerFilesPanel
 from lab.server.views import view_for
 from lab.world import commands as wc
 
@@ -177,6 +178,10 @@ class Dashboard:
                 title="reward per step (recent)", scales=self._reward_scales(f), aspect=2.5)
         with tabs.add_tab("Learner", viser.Icon.BRAIN):
             self.learner_box = gui.add_folder("Learner", expand_by_default=True)
+            with gui.add_folder("Save / Load", expand_by_default=True):
+                # the run folders (main's meaning of record_dir; recordings default to runs/recordings now)
+                runs_dir = Path(record_dir) if record_dir is not None else Path("runs")
+                self.learner_files = LearnerFilesPanel(gui, runtime, self._send, runs_dir)
         with tabs.add_tab("World", viser.Icon.WORLD):
             sc = f.scenario
             self.floor_click = gui.add_dropdown("Floor click", ("place ball", "place robot", "nothing"),
