@@ -9,6 +9,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+from test_ch4_agent import FAST, ToyWorld, drive
 
 from lab.agent import run_trial
 from lab.config import load_scenario
@@ -30,7 +31,6 @@ from lab.learnerfile import (
 from lab.sim import Simulation, seeded
 from lab.simstate import restore_simulation
 from lab.world.commands import MoveRobot, SetBallDiameter
-from tests.test_ch4_agent import FAST, ToyWorld, drive
 
 # -- the encoding -----------------------------------------------------------------------------------------
 

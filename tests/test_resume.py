@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 from conftest import ROOT
+from test_learnerfile import bad_files, rewrite_manifest
 
 from lab.learnerfile import read_manifest
-from tests.test_learnerfile import bad_files, rewrite_manifest
 
 CH4 = ["--set", "reach.starts=2", "--set", "reach.max_steps=150", "--no-progress"]
 CH3 = ["--set", "task.time_limit=4.0", "--set", "ch3.snapshots=3", "--no-progress"]

@@ -7,11 +7,11 @@ import re
 
 import numpy as np
 import pytest
+from test_learnerfile import bad_files, rewrite_manifest
 
 from lab.errors import UserError
 from lab.learnerfile import read_manifest
 from lab.runtime import LoadLearner, Runtime, SaveLearner
-from tests.test_learnerfile import bad_files, rewrite_manifest
 
 
 @pytest.fixture
