@@ -4,10 +4,9 @@ __version__ = "0.1.0"
 
 
 def _register() -> None:
-    from gymnasium.envs.registration import register, registry
+    from lab.envs import register_all
 
-    if "lab/Soccer-v0" not in registry:
-        register(id="lab/Soccer-v0", entry_point="lab.env:SoccerEnv")
+    register_all()
 
 
 _register()
