@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import lab  # noqa: F401  (registers lab/Soccer-v0)
+import lab  # noqa: F401  (registers the lab/ ids)
 
 
 @pytest.mark.parametrize("observation, actions", [("ch4", "torques"), ("ch5", "primitives")])
@@ -38,8 +38,10 @@ def test_bench_json_has_every_key(lab_cmd):
     out = json.loads(proc.stdout)
     for key in ("physics_step_us", "perspective_render_us", "omni_render_us", "perspective_features_us",
                 "omni_features_us", "full_loop_us", "steps_per_s_full", "steps_per_s_ch3",
-                "component_bound_steps_per_s"):
+                "component_bound_steps_per_s", "shoot_loop_us", "shoot_env_step_us", "steps_per_s_shoot_loop",
+                "steps_per_s_shoot_env", "shoot_env_over_loop"):
         assert key in out and out[key] > 0
+    assert out["shoot_env_over_loop"] == pytest.approx(out["shoot_loop_us"] / out["shoot_env_step_us"], abs=2e-3)
 
 
 def test_bench_runs_report_medians_and_every_run(lab_cmd):

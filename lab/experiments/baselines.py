@@ -145,7 +145,8 @@ def train(name: str, steps: int, seed: int, cfg: BaselinesConfig, ctx: RunContex
                                                      "exploration_fraction", "exploration_final_eps", "n_steps",
                                                      "n_epochs", "gae_lambda", "clip_range", "ent_coef")
               if hasattr(model, k)}
-    return {"rows": env.rows, "steps": env.total, "wall_s": round(wall, 2),
+    checksum = float(sum(p.detach().abs().sum().item() for p in model.policy.parameters()))
+    return {"rows": env.rows, "steps": env.total, "wall_s": round(wall, 2), "policy_checksum": round(checksum, 6),
             "steps_per_s": round(env.total / wall, 1) if wall > 0 else None,
             "algorithm": f"{algo_name}('{policy}')", "env": env_id, "changed_from_defaults":
             hyperparameters(name, cfg), "hyperparameters": params}
@@ -206,6 +207,8 @@ def _read_earlier(folder: Path, seed: int) -> tuple[dict[str, Any], dict[str, li
         rows.setdefault(r["learner"], []).append({"trial": int(r["trial"]), "result": r["result"],
                                                   "goal": int(r["goal"]), "steps": int(r["steps"]),
                                                   "cum_steps": int(r["cum_steps"])})
+    for name in summary["learners"]:  # a learner that finished no trial has no rows
+        rows.setdefault(name, [])
     return summary, rows
 
 
