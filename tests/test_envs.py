@@ -129,10 +129,10 @@ def test_shoot_truncates_after_twelve_seconds():
     env.reset(seed=0)
     sim = env.unwrapped.sim
     sim.reset(robot=Pose(-1.5, 0.0, math.pi), ball=(0.0, 0.0))  # the ball free in mid-field, the robot still
-    for n in range(1, 401):
+    n, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
         _, r, terminated, truncated, info = env.step(6)  # stop
-        if terminated or truncated:
-            break
+        n += 1
     assert n == 400 and truncated and not terminated and info["result"] == "timeout"
 
 
@@ -159,11 +159,11 @@ def test_reach_rewards_the_target_situation_and_reports_the_target():
     np.testing.assert_allclose(obs[:4], target, atol=1e-6)
     # from a far start with the robot stopped nothing is reached and the reward is 0 until the time limit
     env.reset(seed=0)
-    for n in range(1, 601):
+    n, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
         _, reward, terminated, truncated, _ = env.step(4)
         assert reward == 0.0
-        if terminated or truncated:
-            break
+        n += 1
     assert n == 600 and truncated and not terminated
 
 

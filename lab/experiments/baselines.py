@@ -23,8 +23,6 @@ from __future__ import annotations
 import csv
 import importlib.metadata
 import json
-import platform
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +35,7 @@ from lab.config import Scenario, param
 from lab.errors import UserError
 from lab.experiments import ch3
 from lab.experiments.base import RunContext, mean_of, pyplot, save_figure, write_csv, write_json
+from lab.provenance import provenance
 
 BUDGET = "trials"  # [run] trials bounds the ch. 3 learner; the baselines get its control steps
 INSTALL = "pip install -e '.[baselines]'"
@@ -212,20 +211,14 @@ def _read_earlier(folder: Path, seed: int) -> tuple[dict[str, Any], dict[str, li
     return summary, rows
 
 
-def versions() -> dict[str, str]:
-    """Where the numbers came from: library versions, the commit, the machine."""
+def versions() -> dict[str, str | None]:
+    """The deep-RL libraries' versions (summary.json's provenance has the lab's own, the commit and the machine)."""
     out = {}
-    for pkg in ("stable-baselines3", "torch", "gymnasium", "numpy", "pymunk", "opencv-python-headless"):
+    for pkg in ("stable-baselines3", "torch"):
         try:
             out[pkg] = importlib.metadata.version(pkg)
         except importlib.metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    try:
-        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                                       cwd=Path(__file__).resolve().parent).stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        out["commit"] = "unknown"
-    out["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+            out[pkg] = None
     return out
 
 
@@ -248,7 +241,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
         t0 = time.perf_counter()
         ch3_summary = ch3.run(scenario, RunContext(ch3_out, progress=ctx.progress))
         ch3_summary = {"scenario": scenario.name, "seed": seed, **ch3_summary,
-                       "wall_s": round(time.perf_counter() - t0, 2)}
+                       "wall_s": round(time.perf_counter() - t0, 2), "provenance": provenance(scenario)}
         write_json(ch3_out / "summary.json", ch3_summary)
         source = "run in this scenario: ch3/"
         trials = _ch3_rows(ch3_out / "metrics.csv")
