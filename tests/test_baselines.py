@@ -72,7 +72,7 @@ def test_a_tiny_run_writes_every_learner_and_the_figure(lab_cmd, tmp_path):
                    "--out", str(again), "--no-progress")
     assert proc.returncode == 0, proc.stderr
     s2 = json.loads((again / "summary.json").read_text())
-    assert set(s2["learners"]) == set(learners) and s2["budget_steps"] == s["budget_steps"]
+    assert set(s2["learners"]) == set(learners) and s2["budget_steps"] == learners["ch3"]["steps"]
     assert s2["learners"]["dqn"]["source"] == f"read from {out}"
     assert (again / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
     proc = lab_cmd("run", "baselines-shoot", "--seed", "1", "--set", f"baselines.earlier={out}", "--out",
