@@ -186,29 +186,47 @@ def _ch3_rows(path: Path) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
-def _read_earlier(folder: Path, seed: int) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
-    """An earlier run of this seed: its summary and every learner's trials (UserError naming the folder if it is
-    not one)."""
+def _read_earlier(folder: Path, seed: int) -> tuple[dict[str, dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+    """An earlier run of this seed -- a baselines-shoot folder (finished or not), or only its ch3/ part: every
+    learner's summary and trials (UserError naming the folder if it is neither)."""
     path, metrics = folder / "summary.json", folder / "metrics.csv"
-    if not path.is_file() or not metrics.is_file():
-        raise UserError(f"[baselines] earlier = {str(folder)!r}: needs the summary.json and metrics.csv of a "
-                        "baselines-shoot run")
+    if not (path.is_file() and metrics.is_file()):
+        part = folder / "ch3" / "summary.json"
+        if not (part.is_file() and (folder / "ch3" / "metrics.csv").is_file()):
+            raise UserError(f"[baselines] earlier = {str(folder)!r}: needs the summary.json and metrics.csv of a "
+                            "baselines-shoot run, or its ch3/ folder")
+        summary = json.loads(part.read_text())
+        _check_seed(folder, summary, seed)
+        trials = _ch3_rows(folder / "ch3" / "metrics.csv")
+        return _ch3_learners(trials, summary, f"read from {folder / 'ch3'}"), trials
     summary = json.loads(path.read_text())
     if "ch3" not in summary.get("learners", {}):
         raise UserError(f"[baselines] earlier = {str(folder)!r}: not a baselines-shoot run (no ch3 learner)")
+    _check_seed(folder, summary, seed)
+    with open(metrics, newline="") as f:
+        table = list(csv.DictReader(f))
+    trials: dict[str, list[dict[str, Any]]] = {name: [] for name in summary["learners"]}  # some may have none
+    for r in table:
+        trials.setdefault(r["learner"], []).append({"trial": int(r["trial"]), "result": r["result"],
+                                                    "goal": int(r["goal"]), "steps": int(r["steps"]),
+                                                    "cum_steps": int(r["cum_steps"])})
+    source = f"read from {folder}"
+    return {k: {**v, "source": v.get("source") if str(v.get("source", "")).startswith("read") else source}
+            for k, v in summary["learners"].items()}, trials
+
+
+def _check_seed(folder: Path, summary: dict[str, Any], seed: int) -> None:
     if summary.get("seed") != seed:
         raise UserError(f"[baselines] earlier = {str(folder)!r}: that run has seed {summary.get('seed')}, this "
                         f"run seed {seed}")
-    with open(metrics, newline="") as f:
-        table = list(csv.DictReader(f))
-    rows: dict[str, list[dict[str, Any]]] = {}
-    for r in table:
-        rows.setdefault(r["learner"], []).append({"trial": int(r["trial"]), "result": r["result"],
-                                                  "goal": int(r["goal"]), "steps": int(r["steps"]),
-                                                  "cum_steps": int(r["cum_steps"])})
-    for name in summary["learners"]:  # a learner that finished no trial has no rows
-        rows.setdefault(name, [])
-    return summary, rows
+
+
+def _ch3_learners(trials: dict[str, list[dict[str, Any]]], ch3_summary: dict[str, Any],
+                  source: str) -> dict[str, dict[str, Any]]:
+    learners = {key: {**_summary(rows), "source": source} for key, rows in trials.items()}
+    learners["ch3"]["n_states"] = ch3_summary.get("n_states")
+    learners["ch3"]["wall_s"] = ch3_summary.get("wall_s")  # learner and grid together
+    return learners
 
 
 def versions() -> dict[str, str | None]:
@@ -227,14 +245,12 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     cfg: BaselinesConfig = scenario.baselines
     seed = scenario.run.seed
     # 1. the chapter-3 learner and the uniform grid, as `lab run ch3-shoot` runs them (or an earlier run's)
-    learners: dict[str, dict[str, Any]] = {}
     if cfg.earlier:
         folder = Path(cfg.earlier.replace("{seed}", str(seed)))
-        before, trials = _read_earlier(folder, seed)
-        source = f"read from {folder}"
-        trials = {k: v for k, v in trials.items() if k not in cfg.learners}
-        for k in trials:
-            learners[k] = {**before["learners"][k], "source": source}
+        learners, trials = _read_earlier(folder, seed)
+        for name in cfg.learners:  # the ones asked for are trained again
+            learners.pop(name, None)
+            trials.pop(name, None)
     else:
         ch3_out = ctx.out / "ch3"
         ch3_out.mkdir(parents=True, exist_ok=True)
@@ -243,24 +259,28 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
         ch3_summary = {"scenario": scenario.name, "seed": seed, **ch3_summary,
                        "wall_s": round(time.perf_counter() - t0, 2), "provenance": provenance(scenario)}
         write_json(ch3_out / "summary.json", ch3_summary)
-        source = "run in this scenario: ch3/"
         trials = _ch3_rows(ch3_out / "metrics.csv")
-        for key, rows in trials.items():
-            learners[key] = {**_summary(rows), "source": source}
-        learners["ch3"]["n_states"] = ch3_summary.get("n_states")
-        learners["ch3"]["wall_s"] = ch3_summary.get("wall_s")  # learner and grid together
-    # 2. the SB3 learners, for the control steps the ch. 3 learner used
+        learners = _ch3_learners(trials, ch3_summary, "run in this scenario: ch3/")
+    # 2. the SB3 learners, for the control steps the ch. 3 learner used; what is done is saved after each one
     budget = cfg.steps or learners["ch3"]["steps"]
+    out = {"scenario": scenario.name, "seed": seed, "budget_steps": budget, "learners": learners,
+           "versions": versions(), "torch_threads": cfg.torch_threads}
     for name in cfg.learners:
+        _save(ctx.out, {**out, "complete": False}, trials)
         steps = min(budget, cfg.pixel_steps) if name == "dqn-pixels" and cfg.pixel_steps else budget
-        out = train(name, steps, seed, cfg, ctx)
-        trials[name] = out.pop("rows")
-        learners[name] = {**_summary(trials[name]), "budget_steps": steps, **out}
-    write_csv(ctx.out / "metrics.csv", [{"learner": k, **r} for k, rows in trials.items() for r in rows])
+        result = train(name, steps, seed, cfg, ctx)
+        trials[name] = result.pop("rows")
+        learners[name] = {**_summary(trials[name]), "budget_steps": steps, **result}
+    _save(ctx.out, {**out, "complete": True}, trials)
     _figure({k: [_curve(trials[k])] for k in trials}, ctx.out / "success_steps.png",
             f"{scenario.name}, seed {seed}: success rate (last 100 trials) against control steps")
-    return {"budget_steps": budget, "learners": learners, "ch3_source": source,
-            "versions": versions(), "torch_threads": cfg.torch_threads}
+    return {k: v for k, v in out.items() if k not in ("scenario", "seed")} | {"complete": True}
+
+
+def _save(folder: Path, summary: dict[str, Any], trials: dict[str, list[dict[str, Any]]]) -> None:
+    """summary.json and metrics.csv as they stand (a stopped run can be continued with [baselines] earlier)."""
+    write_json(folder / "summary.json", summary)
+    write_csv(folder / "metrics.csv", [{"learner": k, **r} for k, rows in trials.items() for r in rows])
 
 
 # -- figures ------------------------------------------------------------------------------------------------
