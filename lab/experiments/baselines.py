@@ -24,6 +24,7 @@ import csv
 import importlib.metadata
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,8 +114,10 @@ def hyperparameters(name: str, cfg: BaselinesConfig) -> dict[str, Any]:
     return {"buffer_size": cfg.pixel_buffer} if name == "dqn-pixels" else {}
 
 
-def train(name: str, steps: int, seed: int, cfg: BaselinesConfig, ctx: RunContext) -> dict[str, Any]:
-    """Train one SB3 learner for `steps` control steps; its trials and the defaults it ran with."""
+def train(name: str, steps: int, seed: int, cfg: BaselinesConfig, ctx: RunContext,
+          checkpoint: Callable[[list[dict[str, Any]], int], None] | None = None, every: int = 10_000) -> dict[str, Any]:
+    """Train one SB3 learner for `steps` control steps; its trials and the defaults it ran with. `checkpoint`
+    (trials so far, steps so far) is called every `every` steps: a run stopped early keeps what it did."""
     import stable_baselines3 as sb3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -132,6 +135,8 @@ def train(name: str, steps: int, seed: int, cfg: BaselinesConfig, ctx: RunContex
 
         def _on_step(self) -> bool:
             self.bar.update(1)
+            if checkpoint is not None and env.total % every == 0:
+                checkpoint(list(env.rows), env.total)
             return True
 
     t0 = time.perf_counter()
@@ -268,7 +273,11 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     for name in cfg.learners:
         _save(ctx.out, {**out, "complete": False}, trials)
         steps = min(budget, cfg.pixel_steps) if name == "dqn-pixels" and cfg.pixel_steps else budget
-        result = train(name, steps, seed, cfg, ctx)
+        def checkpoint(rows: list[dict[str, Any]], done: int, name: str = name) -> None:
+            _save(ctx.out, {**out, "complete": False, "in_progress": {"learner": name, "steps": done}},
+                  {**trials, name: rows})
+
+        result = train(name, steps, seed, cfg, ctx, checkpoint)
         trials[name] = result.pop("rows")
         learners[name] = {**_summary(trials[name]), "budget_steps": steps, **result}
     _save(ctx.out, {**out, "complete": True}, trials)
