@@ -211,10 +211,10 @@ def _read_earlier(folder: Path, seed: int) -> tuple[dict[str, dict[str, Any]], d
     with open(metrics, newline="") as f:
         table = list(csv.DictReader(f))
     trials: dict[str, list[dict[str, Any]]] = {name: [] for name in summary["learners"]}  # some may have none
-    for r in table:
-        trials.setdefault(r["learner"], []).append({"trial": int(r["trial"]), "result": r["result"],
-                                                    "goal": int(r["goal"]), "steps": int(r["steps"]),
-                                                    "cum_steps": int(r["cum_steps"])})
+    for r in table:  # a learner stopped while it trained (summary: in_progress) is not taken
+        if r["learner"] in trials:
+            trials[r["learner"]].append({"trial": int(r["trial"]), "result": r["result"], "goal": int(r["goal"]),
+                                         "steps": int(r["steps"]), "cum_steps": int(r["cum_steps"])})
     source = f"read from {folder}"
     return {k: {**v, "source": v.get("source") if str(v.get("source", "")).startswith("read") else source}
             for k, v in summary["learners"].items()}, trials
