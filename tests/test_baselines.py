@@ -88,3 +88,22 @@ def test_sb3_training_is_seeded(tmp_path):
     ctx = RunContext(tmp_path, progress=False)
     a, b, c = (train("dqn", 300, seed, BaselinesConfig(), ctx) for seed in (0, 0, 1))
     assert a["steps"] == 300 and a["policy_checksum"] == b["policy_checksum"] != c["policy_checksum"]
+
+
+def test_an_earlier_run_is_read_without_the_learner_it_stopped_in(tmp_path):
+    from lab.errors import UserError
+    from lab.experiments.baselines import _read_earlier, _save
+
+    trials = {"ch3": [{"trial": 0, "result": "goal", "goal": 1, "steps": 50, "cum_steps": 50}],
+              "grid": [{"trial": 0, "result": "timeout", "goal": 0, "steps": 400, "cum_steps": 400}],
+              "dqn": [{"trial": 0, "result": "stuck", "goal": 0, "steps": 90, "cum_steps": 90}]}
+    learners = {k: {**_summary(v), "source": "run in this scenario: ch3/"} for k, v in trials.items() if k != "dqn"}
+    _save(tmp_path, {"seed": 2, "learners": learners, "complete": False,
+                     "in_progress": {"learner": "dqn", "steps": 10000}}, trials)
+    got, rows = _read_earlier(tmp_path, 2)
+    assert set(got) == set(rows) == {"ch3", "grid"} and rows["ch3"] == trials["ch3"]
+    assert got["ch3"]["source"] == f"read from {tmp_path}" and got["grid"]["steps"] == 400
+    with pytest.raises(UserError, match="that run has seed 2, this run seed 3"):
+        _read_earlier(tmp_path, 3)
+    with pytest.raises(UserError, match="needs the summary.json"):
+        _read_earlier(tmp_path / "nothing", 2)
