@@ -48,7 +48,8 @@ def lab(learned):
     from lab.server.app import start
 
     runs, _ = learned
-    server = start(port=0, rate_hz=5.0, mode="paused", record_dir=runs, load=runs / "ch4-navigate-s0")
+    server = start(port=0, rate_hz=5.0, mode="paused", runs_dir=runs, record_dir=runs / "recordings",
+                   load=runs / "ch4-navigate-s0")
     yield server
     server.stop()
 

@@ -88,7 +88,8 @@ class LabServer:
 def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080, record: Path | None = None,
           seed: int | None = None, *, make_agent: AgentFactory = default_agent, mode: str = "realtime",
           rate_hz: float = 15.0, record_dir: Path | None = None, token: bool | str = True,
-          load: Path | None = None,           allow_origins: tuple[str, ...] = (), log=None) -> LabServer:
+          load: Path | None = None, runs_dir: Path | None = None, allow_origins: tuple[str, ...] = (),
+          log=None) -> LabServer:
     """Build the runtime (validating the scenario first), start viser (behind the access checks and the
     message guard of :mod:`lab.server.guard`), the dashboard and the loop. ``token``: True for a fresh
     random token, a string for that one, False for none (``--no-token``)."""
@@ -112,7 +113,8 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
     guard = MessageGuard(checks)
     server = guarded_viser(access, guard, label="lab", verbose=False)
     # the dashboard's handles are built on viser's event loop thread, like everything it does later
-    dashboard = Dashboard.on_viser_thread(server, runtime, rate_hz=rate_hz, record_dir=record_dir, checks=checks)
+    dashboard = Dashboard.on_viser_thread(server, runtime, rate_hz=rate_hz, record_dir=record_dir,
+                                          runs_dir=runs_dir, checks=checks)
     runtime.start()
     dashboard.start()
     housekeeping = _Housekeeping()

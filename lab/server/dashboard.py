@@ -101,7 +101,7 @@ class Dashboard:
     """All panels of the page; :meth:`refresh` pushes one frame to them."""
 
     def __init__(self, server: viser.ViserServer, runtime: Runtime, rate_hz: float = 15.0,
-                 record_dir: Path | None = None, checks: GuiChecks | None = None):
+                 record_dir: Path | None = None, checks: GuiChecks | None = None, runs_dir: Path | None = None):
         self.server, self.runtime = server, runtime
         self.loop: asyncio.AbstractEventLoop = server._event_loop
         self.checks = checks or GuiChecks()
@@ -179,9 +179,9 @@ class Dashboard:
         with tabs.add_tab("Learner", viser.Icon.BRAIN):
             self.learner_box = gui.add_folder("Learner", expand_by_default=True)
             with gui.add_folder("Save / Load", expand_by_default=True):
-                # the run folders (main's meaning of record_dir; recordings default to runs/recordings now)
-                runs_dir = Path(record_dir) if record_dir is not None else Path("runs")
-                self.learner_files = LearnerFilesPanel(gui, runtime, self._send, runs_dir)
+                # the run folders of `lab run` and runs/learners (recordings have their own folder)
+                self.learner_files = LearnerFilesPanel(gui, runtime, self._send, Path(runs_dir or "runs"),
+                                                       post=self._post)
         with tabs.add_tab("World", viser.Icon.WORLD):
             sc = f.scenario
             self.floor_click = gui.add_dropdown("Floor click", ("place ball", "place robot", "nothing"),

@@ -10,7 +10,6 @@ next free one).
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -44,9 +43,13 @@ def listing(runs: Path) -> dict[str, Path]:
     return {label: path for _, label, path in sorted(found, reverse=True)}
 
 
-def _off_loop(fn: Callable[..., Any], *args: Any) -> bool:
-    threading.Thread(target=fn, args=args, name="lab-learner-files", daemon=True).start()
-    return True
+def _async(fn: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """A viser callback run on viser's event loop thread (viser runs ``async def`` callbacks there)."""
+
+    async def callback(event: Any) -> None:
+        fn(event)
+
+    return callback
 
 
 def _plain(name: str, suffix: str) -> bool:
@@ -59,8 +62,13 @@ def _plain(name: str, suffix: str) -> bool:
 class LearnerFilesPanel:
     """Save the running learner under a name; load a run's or a saved learner (its scenario comes with it)."""
 
-    def __init__(self, gui: Any, runtime: Any, send: Callable[[object, Any], Future | None], runs: Path):
+    def __init__(self, gui: Any, runtime: Any, send: Callable[[object, Any], Future | None], runs: Path,
+                 post: Callable[..., None] | None = None):
+        """``post(fn, *args)`` runs ``fn`` on viser's event loop thread (the dashboard's ``_post``), the only
+        thread that touches viser's handles; callbacks are registered as ``async def`` so viser runs them
+        there too."""
         self.gui, self.runtime, self.send, self.runs = gui, runtime, send, runs
+        self.post = post or (lambda fn, *args: fn(*args))
         self.saved = runs / SAVED
         gui.add_markdown(f"**Saved learners** · Save writes `{self.saved}/NAME.npz` (never over another file); "
                          f"Load opens a run folder of `{runs}/` or a saved learner, with its scenario.")
@@ -69,10 +77,10 @@ class LearnerFilesPanel:
         entries = tuple(listing(runs)) or (NONE,)
         self.pick = gui.add_dropdown("Open", entries, initial_value=entries[0],
                                      hint=f"run folders of {runs}/ and learners saved here")
-        self.pick.on_update(self._on_pick)
+        self.pick.on_update(_async(self._on_pick))
         self.info = gui.add_markdown("")
         self.buttons = gui.add_button_group("Learner file", ("Save", "Load", "Refresh"))
-        self.buttons.on_click(self._on_button)
+        self.buttons.on_click(_async(self._on_button))
         self._describe(self.pick.value)
 
     # -- names ----------------------------------------------------------------------------------------------
@@ -122,7 +130,7 @@ class LearnerFilesPanel:
             return self._refuse(e, event)
         fut = self.send(SaveLearner(str(path), replace=False), event)
         if fut is not None:  # the future completes on the loop thread: the page is updated off it
-            fut.add_done_callback(lambda f: _off_loop(self._saved, f, path, event))
+            fut.add_done_callback(lambda f: self.post(self._saved, f, path, event))
         return fut
 
     def _saved(self, fut: Future, path: Path, event: Any) -> None:
@@ -141,8 +149,8 @@ class LearnerFilesPanel:
                                           "(press Refresh)"), event)
         fut = self.send(LoadLearner(str(path)), event)
         if fut is not None:
-            fut.add_done_callback(lambda f: f.exception() is None and _off_loop(self._tell, event, "Loaded",
-                                                                                 str(path)))
+            fut.add_done_callback(lambda f: f.exception() is None and self.post(self._tell, event, "Loaded",
+                                                                                  str(path)))
         return fut
 
     def _refuse(self, e: UserError, event: Any) -> None:
