@@ -150,6 +150,9 @@ class ScenarioMeta:
     description: str = param("", "One line shown by `lab scenarios`.")
     kind: str = param("random-walk", "Which experiment runner executes the scenario (lab/experiments).")
     extends: str = param("", "Another scenario file merged first (relative path), e.g. '_world.toml'.")
+    live_speed: float = param(1.0, "Speed `lab serve` runs the scenario at when it is loaded (x real time; "
+                              "the page's Speed changes it).", lo=0.05, hi=20.0)
+    hint: str = param("", "What the dashboard shows and what to try, in a sentence or two (shown on the page).")
 
 
 @dataclass(frozen=True)

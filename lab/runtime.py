@@ -319,7 +319,7 @@ class Runtime:
     """Owns a Session on its own thread; readers use :attr:`frame`, writers :meth:`submit`."""
 
     def __init__(self, scenario: str | Path = "random-walk", seed: int | None = None, *,
-                 make_agent: AgentFactory = default_agent, mode: str = "realtime", speed: float = 1.0,
+                 make_agent: AgentFactory = default_agent, mode: str = "realtime", speed: float | None = None,
                  publish_hz: float = 40.0, trail: int = 400, window: int = 20,
                  recorder_factory: Callable[[str, Scenario], Any] | None = None):
         self.make_agent = make_agent
@@ -327,7 +327,8 @@ class Runtime:
         self._check_mode(mode)
         self.mode = mode
         self.choice = "fast" if mode == "fast" else "realtime"  # what Play resumes
-        self.speed = self._check_speed(speed)
+        # None: the scenario's own [scenario] live_speed (x4 for a learner, so it visibly learns at once)
+        self.speed = self._check_speed(self.session.scenario.scenario.live_speed if speed is None else speed)
         self.publish_period = 1.0 / publish_hz
         self.window = window
         self._trail: deque[tuple[float, float]] = deque(maxlen=trail)
@@ -649,10 +650,12 @@ class Runtime:
             self._close_recording()
             stopped = "; recording stopped"
         self._start_session(s)
+        self.speed = self._check_speed(s.scenario.scenario.live_speed)
         lost = f"{old.trial} trials of learning on {old.scenario.name} (seed {old.seed})" if old.trial else \
             f"the learner of {old.scenario.name} (seed {old.seed})"
         self._say(f"loaded {s.scenario.name} (seed {s.seed}): the learner starts anew, {lost} discarded"
-                  f"{stopped}" + (f"; {s.note}" if s.note else ""), "warning" if old.trial else "info")
+                  f"{stopped}; speed x{self.speed:g}" + (f"; {s.note}" if s.note else ""),
+                  "warning" if old.trial else "info")
 
     def _load_learner(self, path: str) -> None:
         s = load_session(path, self.make_agent)  # a LearnerFileError leaves the running session as it is
@@ -660,7 +663,8 @@ class Runtime:
             self._close_recording()
             self._say("recording stopped: the scenario changed", "info")
         self._start_session(s)
-        self._say(f"loaded learner {path}: {s.note}", "info")
+        self.speed = self._check_speed(s.scenario.scenario.live_speed)
+        self._say(f"loaded learner {path}: {s.note}; speed x{self.speed:g}", "info")
 
     def _save_learner(self, path: str, replace: bool) -> dict:
         from lab.learnerfile import save_learner

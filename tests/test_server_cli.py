@@ -30,7 +30,7 @@ def test_serve_prints_the_url_and_ctrl_c_flushes_the_recording(tmp_path):
         t0 = time.monotonic()
         while "serving" not in line and time.monotonic() - t0 < 60:
             line = proc.stdout.readline()
-        assert re.search(rf"lab: serving random-walk at http://127\.0\.0\.1:{port}/\?token=[\w-]{{20,}} ", line), line
+        assert re.search(rf"lab: serving ch3-shoot at http://127\.0\.0\.1:{port}/\?token=[\w-]{{20,}} ", line), line
         time.sleep(1.5)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)

@@ -47,7 +47,7 @@ class _Housekeeping(threading.Thread):
             if not trim_heap():
                 return
 
-DEFAULT_SCENARIO = "random-walk"
+DEFAULT_SCENARIO = "ch3-shoot"  # a learner that visibly learns in the first minute (issue 21)
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 

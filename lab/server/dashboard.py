@@ -125,6 +125,7 @@ class Dashboard:
         f = runtime.frame
         self.status = gui.add_markdown("")
         self.notice = gui.add_markdown("")
+        self.hint = gui.add_markdown("")  # the scenario's own "what is happening, what to try" ([scenario] hint)
         self.run_buttons = gui.add_button_group("Run", ("Play", "Pause", "Step", "Reset"),
                                                 hint="Play / Pause the loop, one control Step, Reset = new trial")
         self.run_buttons.on_click(_on_loop(self._on_run_button))
@@ -480,6 +481,7 @@ class Dashboard:
                                                               label=f"{cam} detections", format="jpeg",
                                                               jpeg_quality=80))
         sc = f.scenario
+        self._md(self.hint, f"💡 {sc.scenario.hint}" if sc.scenario.hint else "")
         for handle, value in ((self.diameter, sc.ball.diameter), (self.friction, sc.ball.rolling_friction),
                               (self.pixel_noise, sc.noise.pixel_sigma), (self.miss, sc.noise.miss_prob),
                               (self.motor_noise, sc.noise.motor_sigma)):
