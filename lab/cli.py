@@ -131,6 +131,12 @@ def build_parser() -> argparse.ArgumentParser:
     from lab.sweep.command import add_parser as add_sweep_parser
 
     add_sweep_parser(sub)
+
+    g = sub.add_parser("figures", help="copy the README's figures (one per chapter) from real runs into static/")
+    g.add_argument("--runs", type=Path, default=Path("runs"), help="where the run folders are (default runs)")
+    g.add_argument("--out", type=Path, default=Path("static"), help="where the figures go (default static)")
+    g.add_argument("--only", default="", metavar="ch3,ch4", help="only these chapters")
+    g.add_argument("--make", action="store_true", help="run the missing runs first (`lab run`, minutes each)")
     return p
 
 
@@ -373,6 +379,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
                  **({"load": args.load} if args.load is not None else {}))
 
 
+def cmd_figures(args: argparse.Namespace) -> int:
+    from lab.figures import make_figures
+
+    make_figures(args.runs, args.out, tuple(c for c in args.only.split(",") if c), make=args.make)
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from lab.sweep.command import cmd
 
@@ -383,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve,
-                "sweep": cmd_sweep}[
+                "sweep": cmd_sweep, "figures": cmd_figures}[
             args.command](args)
     except UserError as e:
         sys.stderr.write(f"lab: error: {e}\n")

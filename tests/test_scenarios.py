@@ -72,3 +72,26 @@ def test_scripted_agents_follow_the_agent_protocol():
     a = [walk.act().copy() for _ in range(50)]
     walk.restore(state)
     assert np.array_equal(a, [walk.act().copy() for _ in range(50)])
+
+
+def test_lab_figures_copies_each_chapters_figure_from_its_run_with_where_it_came_from(lab_cmd, tmp_path):
+    from lab.figures import FIGURES
+
+    runs, static = tmp_path / "runs", tmp_path / "static"
+    proc = lab_cmd("figures", "--runs", str(runs), "--out", str(static))
+    assert proc.returncode == 2 and "lab figures --make" in proc.stderr.strip().splitlines()[-1]
+    ch3 = next(f for f in FIGURES if f.chapter == "ch3")
+    (runs / ch3.folder).mkdir(parents=True)
+    (runs / ch3.folder / ch3.source).write_bytes(b"\x89PNG fake")
+    prov = {"created": "2026-12-17T09:00:00+00:00", "git": {"commit": "a" * 40, "dirty": False}}
+    (runs / ch3.folder / "summary.json").write_text(json.dumps({"seeds": [{"seed": s} for s in range(5)],
+                                                                "provenance": prov}))
+    proc = lab_cmd("figures", "--runs", str(runs), "--out", str(static))
+    assert proc.returncode == 0, proc.stderr
+    assert (static / ch3.target).read_bytes() == b"\x89PNG fake"
+    index = json.loads((static / "figures.json").read_text())
+    assert index["ch3"]["seeds"] == [0, 1, 2, 3, 4] and index["ch3"]["provenance"]["git"]["commit"] == "a" * 40
+    assert index["ch3"]["command"] == "lab run ch3-shoot --seeds 0-4" and "ch4" not in index
+    assert "missing: " in proc.stdout and "ch4-navigate" in proc.stdout
+    proc = lab_cmd("figures", "--only", "ch9", "--runs", str(runs), "--out", str(static))
+    assert proc.returncode == 2 and "unknown; allowed: ch3, ch4" in proc.stderr
