@@ -155,6 +155,7 @@ def _run_trial(track: _Track, trial: int, ctx: RunContext, keep_path: bool) -> N
         row["n_data"] = int(agent.space.n_data.sum())
         row["n_goal_data"] = len(agent.goal_s)
         row["n_segments"] = sum(len(s) for s in agent.space.segments)
+        row["n_occupied"] = agent.n_occupied
     track.rows.append(row)
     if keep_path:
         track.paths[trial] = {"path": np.array(path).reshape(-1, 4), "result": step.outcome.result}
@@ -179,6 +180,7 @@ def _summary(track: _Track) -> dict[str, Any]:
         out["n_data_total"] = int(agent.space.n_data.sum())
         out["n_goal_data"] = len(agent.goal_s)
         out["n_segments"] = [len(s) for s in agent.space.segments]
+        out["n_states_occupied"] = agent.n_occupied  # states holding data (< n_states with composite = "product")
     else:
         out["n_data"] = None
         out["grid_states"] = agent.grid.n_states

@@ -33,13 +33,21 @@ from lab.learn.qlearning import (
     transfer_matrix,
     transfer_q,
 )
-from lab.learn.segmentation import Classifier, SegmentationParams, SensorSpace, registration_target
+from lab.learn.segmentation import (
+    SPLIT_RULES,
+    Classifier,
+    SegmentationParams,
+    SensorSpace,
+    registration_target,
+)
 from lab.learn.snapshots import Ch3Snapshot, Projection, Segment, SplitEvent
 from lab.sense.features import CH3_NAMES, GoalPCA, ch3_vector
 from lab.sim import Step
 from lab.world.actions import PRIMITIVE_SHORT
 
 GOAL_ACTION = "G"
+COMPOSITES = ("occupied", "product")
+MAX_PRODUCT_STATES = 100_000  # the Q table of the direct product (3.7) stays below this many states
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,16 @@ class LearnerConfig:
     reward_split: bool = param(True, "Split regions by the reward distribution (3.8).")
     min_data: int = param(6, "Fewest data on each side of a split.", lo=1, hi=1000)
     max_segments: int = param(3, "Most segments per action primitive.", lo=1, hi=1000)
+    split: str = param("residual", "Where an inconsistent region is cut in two (3.6 step 3; the reward splits of "
+                       "3.8 too). cluster: the thesis's rule, two clusters of the region's sensor values "
+                       "(2-means) under the weighted Euclidean norm; residual: ours, of the 2-means partition "
+                       "and every cut along one feature, the one whose two local fits leave the smallest "
+                       "residual.", choices=SPLIT_RULES)
+    composite: str = param("occupied", "The composite state space (3.7). product: the thesis's direct product of "
+                           "the primitives' segmentations, every combination a state (a state no datum lies in "
+                           "starts at q_init); occupied: ours, only the combinations stored data occupy, and a "
+                           "sensor vector in any other takes its nearest representative's state.",
+                           choices=COMPOSITES)
     ridge: float = param(0.1, "Shrinkage of the local models' slopes (lambda / n on standardised inputs; 0: plain "
                          "least squares).", lo=0.0, hi=1e6)
     count_power: float = param(0.5, "A datum weighs count ** count_power in the regressions (0: all equal).",
@@ -106,6 +124,15 @@ class LearnerConfig:
     projection_bins: int = param(40, "Cells per axis of the Fig. 3.7 projection.", lo=2, hi=400)
     projection_ball_size: tuple[float, float] = param((0.03, 0.45), "Ball-size range of the projection.")
     projection_goal_pc1: tuple[float, float] = param((-1.5, 12.0), "Goal-PC1 (size) range of the projection.")
+
+    def check(self) -> str:
+        n = len(PRIMITIVE_SHORT)
+        if self.composite == "product" and self.max_segments ** n > MAX_PRODUCT_STATES:
+            most = int(MAX_PRODUCT_STATES ** (1 / n) + 1e-9)
+            return (f"composite = 'product' with max_segments = {self.max_segments}: the direct product of {n} "
+                    f"primitives' segments could reach {self.max_segments}^{n} states; max_segments must be "
+                    f"<= {most} with it")
+        return ""
 
 
 @dataclass(frozen=True)
@@ -336,7 +363,7 @@ class SegmentingLearner(_PrimitiveActions):
         self.goal_w = np.array(cfg.goal_weights, float) if cfg.goal_weights else self.w
         self.params = SegmentationParams(self.w, cfg.eps, cfg.beta, cfg.fit_threshold, cfg.reward_threshold,
                                          cfg.min_data, cfg.max_segments, cfg.count_power, cfg.reward_split,
-                                         cfg.ridge)
+                                         cfg.ridge, cfg.split)
         n_prim = len(primitives)
         self.space = SensorSpace(n_prim, len(CH3_NAMES), self.params)
         self.n_actions = n_prim + (1 if cfg.goal_action else 0)
@@ -361,7 +388,8 @@ class SegmentingLearner(_PrimitiveActions):
     def _rebuild(self) -> None:
         sp = self.space
         old = getattr(self, "classifier", None)
-        self.classifier = Classifier(sp.s, sp.m, sp.label, self.n_primitives, self.w)
+        self.classifier = Classifier(sp.s, sp.m, sp.label, self.n_primitives, self.w,
+                                     product=self.cfg.composite == "product")
         self.A, self.b, self.offset = sp.model_arrays()
         same = (old is not None and np.array_equal(old.states, self.classifier.states)
                 and np.array_equal(old.reps, self.classifier.reps)
@@ -461,14 +489,46 @@ class SegmentingLearner(_PrimitiveActions):
         new = self.classifier
         n_old, n_new = old.n_states, new.n_states
         old_states = old.classify_many(new.reps) if len(old.reps) else np.zeros(len(new.reps), int)
-        T = transfer_matrix(old_states, new.state_of_rep, n_old, n_new)
-        self.Q = transfer_q(self.Q, T)
-        self.N = transfer_counts(self.N, T)
+        self.Q, self.N, T = self._transfer(old_states, new.state_of_rep, n_old, n_new)
         for sp in splits:
             self.n_splits[sp.criterion] += 1
             self.splits.append(SplitEvent(self.step_count, self.trial, sp.primitive, sp.segment, sp.criterion,
-                                          sp.residual_variance, n_old, n_new, T if T.size <= 10000 else None))
+                                          sp.residual_variance, n_old, n_new, T))
         self.splits = self.splits[-50:]
+
+    def _transfer(self, old_states: np.ndarray, new_states: np.ndarray, n_old: int, n_new: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Q and the update counts of the new state space by eqs. 3.3-3.4 (3.11), and T when it is small.
+
+        T is built over the states the representatives reach only (the direct product of 3.7 can have far
+        more states than data; the other rows and columns of T are zero). A new state no representative
+        reaches -- only the product has them; eq. 3.4 divides by zero there -- starts as a state never
+        experienced: Q = q_init (goal_q_init for the goal-directed action once it is available), no updates."""
+        old_used, old_i = np.unique(old_states, return_inverse=True)
+        new_used, new_i = np.unique(new_states, return_inverse=True)
+        T_used = transfer_matrix(old_i.reshape(-1), new_i.reshape(-1), len(old_used), len(new_used))
+        Q = np.empty((n_new, self.n_actions))
+        Q[:] = self._q_fresh()
+        N = np.zeros((n_new, self.n_actions))
+        Q[new_used] = transfer_q(self.Q[old_used], T_used)
+        N[new_used] = transfer_counts(self.N[old_used], T_used)
+        T = None
+        if n_old * n_new <= 10000:
+            T = np.zeros((n_old, n_new))
+            T[np.ix_(old_used, new_used)] = T_used
+        return Q, N, T
+
+    def _q_fresh(self) -> np.ndarray:
+        """The Q row of a state never experienced (the initial values)."""
+        q = np.full(self.n_actions, self.cfg.q_init)
+        if self.cfg.goal_action and len(self.goal_s):
+            q[-1] = self.cfg.goal_q_init
+        return q
+
+    @property
+    def n_occupied(self) -> int:
+        """States that hold stored data (= n_states unless composite = "product")."""
+        return self.classifier.n_occupied
 
     # -- the frozen picture --------------------------------------------------------------------------
     def projection(self) -> Projection | None:

@@ -8,6 +8,12 @@ A region whose data disagree is split in two: first by the reward distribution (
 not itself made by a reward split, by the local model's residual (3.9). A new sensor vector belongs to the
 region of its nearest representative under the weighted Euclidean norm (NN, 3.6).
 
+Where the two halves go (3.6 step 3) is ``SegmentationParams.split``: ``"cluster"`` is the thesis's rule, two
+clusters of the region's sensor values under the weighted Euclidean norm (:func:`cluster_split`);
+``"residual"`` is ours, the cut whose two local fits leave the smallest residual (:func:`best_split`). The
+composite states (3.7) are :class:`Classifier`'s ``product``: the thesis's direct product, or ours, only the
+combinations stored data occupy. scenarios/README.md (chapter 3) has both measured.
+
 The pure functions (registration rule, fit, split, nearest neighbour) are tested on hand-computed cases;
 :class:`SensorSpace` holds the arrays and applies them incrementally.
 """
@@ -162,10 +168,25 @@ def split_candidates(S: np.ndarray, c: np.ndarray, w: np.ndarray, min_size: int)
     return np.array(out, bool).reshape(-1, n)
 
 
+def cluster_split(S: np.ndarray, c: np.ndarray, w: np.ndarray, min_size: int) -> np.ndarray | None:
+    """Divide a region's data in two as 3.6 step 3 says (``split = "cluster"``, the thesis's rule): "with a
+    method of cluster analysis using weighted Euclidean norm as similarity" -- the 2-means partition of the
+    sensor values under the weighted norm (:func:`two_means`). Where it cuts does not depend on the
+    gradients or rewards; they only decide whether the region is split. Returns the mask of one side, or
+    None when a side would hold fewer than min_size data."""
+    S = np.asarray(S, float)
+    if len(S) < 2 * min_size:
+        return None
+    mask = two_means(S, np.asarray(c, float), w)
+    return mask if min_size <= mask.sum() <= len(S) - min_size else None
+
+
 def best_split(S: np.ndarray, Y: np.ndarray, c: np.ndarray, w: np.ndarray, w_out: np.ndarray, min_size: int,
                ridge: float = 0.0) -> np.ndarray | None:
-    """Divide a region's data in two (3.6 step 3): among :func:`split_candidates`, the partition whose two
-    weighted linear fits leave the smallest total residual. Returns the mask of one side, or None."""
+    """Divide a region's data in two by our rule (``split = "residual"``, not the thesis's, which is
+    :func:`cluster_split`): among :func:`split_candidates` -- the 2-means partition and every cut along one
+    feature -- the partition whose two weighted linear fits leave the smallest total residual. Returns the
+    mask of one side, or None."""
     S, Y = np.asarray(S, float), np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
@@ -201,6 +222,10 @@ class SegmentationParams:
     count_power: float = 0.5  # a datum's regression weight is count ** count_power
     reward_split: bool = True
     ridge: float = 0.0  # shrinkage of the local models' slopes (see fit_local_model)
+    split: str = "residual"  # where a region is cut: "cluster" (3.6 step 3, cluster_split) or "residual"
+
+
+SPLIT_RULES = ("residual", "cluster")
 
 
 @dataclass(frozen=True)
@@ -293,10 +318,10 @@ class SensorSpace:
                 continue
             mask, criterion, var = None, "", float("nan")
             if p.reward_split and rmodel.residual_variance > p.reward_threshold:
-                mask = best_split(S, R, c, p.weights, np.ones(1), p.min_data)
+                mask = self._divide(S, R, c, np.ones(1), 0.0)
                 criterion, var = "reward", rmodel.residual_variance
             elif not seg["by_reward"] and model.residual_variance > p.fit_threshold:
-                mask = best_split(S, Y, c, p.weights, p.weights, p.min_data, p.ridge)
+                mask = self._divide(S, Y, c, p.weights, p.ridge)
                 criterion, var = "model", model.residual_variance
             if mask is None:
                 continue
@@ -308,6 +333,16 @@ class SensorSpace:
             splits.append(Split(m, g, new, criterion, var))
             queue += [(m, g), (m, new)]
         return splits
+
+    def _divide(self, S: np.ndarray, Y: np.ndarray, c: np.ndarray, w_out: np.ndarray, ridge: float
+                ) -> np.ndarray | None:
+        """The two halves of an inconsistent region (3.6 step 3) by the configured rule."""
+        p = self.p
+        if p.split == "cluster":
+            return cluster_split(S, c, p.weights, p.min_data)
+        if p.split == "residual":
+            return best_split(S, Y, c, p.weights, w_out, p.min_data, ridge)
+        raise ValueError(f"split must be one of {SPLIT_RULES}, got {p.split!r}")
 
     def model_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Local models stacked over all segments: A (G, d, d), b (G, d) and each primitive's first row
@@ -339,18 +374,25 @@ class SensorSpace:
 
 
 class Classifier:
-    """The composite state space (3.7) of one segmentation: a state is the combination of one segment per
-    primitive, and only combinations that stored data occupy exist (the product is never enumerated).
+    """The composite state space (3.7) of one segmentation: a state is a combination of one segment per
+    primitive, and a sensor vector takes, for each primitive, the segment of its nearest representative (NN).
 
-    A sensor vector takes, for each primitive, the segment of its nearest representative (NN); if that
-    combination is not occupied, it takes the state of its nearest representative of any primitive.
+    ``product = True`` is the thesis's reading (``[learner] composite = "product"``): the state space is the
+    direct product of all primitives' segmentations, every combination a state whether or not any datum
+    lies in it (a primitive without data counts as one segment), states numbered in mixed radix. ``product =
+    False`` is ours (``composite = "occupied"``): only the combinations that stored data occupy exist (the
+    product is never enumerated), and a sensor vector whose combination is not occupied takes the state of
+    its nearest representative of any primitive -- even where that contradicts a primitive's own segments.
     Immutable: a re-segmentation builds a new one (the old one classifies for the transfer of 3.11).
     """
 
-    def __init__(self, s: np.ndarray, m: np.ndarray, label: np.ndarray, n_primitives: int, w: np.ndarray):
+    def __init__(self, s: np.ndarray, m: np.ndarray, label: np.ndarray, n_primitives: int, w: np.ndarray,
+                 product: bool = False):
         self.w = np.asarray(w, float)
         self.n_primitives = n_primitives
+        self.product = bool(product)
         self.reps = np.asarray(s, float).copy()
+        m, label = np.asarray(m, int), np.asarray(label, int)
         n, d = self.reps.shape
         counts = np.bincount(m, minlength=n_primitives)
         k = max(int(counts.max()) if n else 1, 1)
@@ -365,9 +407,27 @@ class Classifier:
         self.padded_label[m, slot] = label
         self.padded_w = self.padded * self.w
         combos = self.combos(self.reps) if n else np.zeros((0, n_primitives), int)
-        self.states, self.state_of_rep = np.unique(combos, axis=0, return_inverse=True)
-        self.state_of_rep = self.state_of_rep.reshape(-1)
-        self.index = {tuple(row): i for i, row in enumerate(self.states.tolist())}
+        if self.product:
+            # segments of each primitive (labels 0..k-1; none: the dummy -1, one "segment")
+            self.n_segments = np.maximum(self.padded_label.max(axis=1) + 1, 1)
+            self.radix = np.concatenate([np.cumprod(self.n_segments[::-1])[::-1][1:], [1]]).astype(int)
+            levels = np.indices(tuple(self.n_segments.tolist())).reshape(n_primitives, -1).T
+            has = counts > 0
+            self.states = np.where(has, levels, -1)
+            self.state_of_rep = self._product_index(combos)
+        else:
+            self.states, self.state_of_rep = np.unique(combos, axis=0, return_inverse=True)
+            self.state_of_rep = self.state_of_rep.reshape(-1)
+            self.index = {tuple(row): i for i, row in enumerate(self.states.tolist())}
+
+    def _product_index(self, combos: np.ndarray) -> np.ndarray:
+        """State numbers of combinations in the direct product (mixed radix; -1, no data, counts as 0)."""
+        return np.maximum(np.asarray(combos, int), 0) @ self.radix
+
+    @property
+    def n_occupied(self) -> int:
+        """States that hold stored data (all of them unless ``product``)."""
+        return int(len(np.unique(self.state_of_rep))) if len(self.reps) else 0
 
     @property
     def n_states(self) -> int:
@@ -386,8 +446,10 @@ class Classifier:
             return 0
         d = self.padded_w - np.asarray(s, float) * self.w
         d2 = np.einsum("pkd,pkd->pk", d, d)
-        combo = tuple(self.padded_label[np.arange(self.n_primitives), np.argmin(d2, axis=1)].tolist())
-        i = self.index.get(combo)
+        combo = self.padded_label[np.arange(self.n_primitives), np.argmin(d2, axis=1)]
+        if self.product:
+            return int(self._product_index(combo))
+        i = self.index.get(tuple(combo.tolist()))
         if i is not None:
             return i
         dr = (self.reps - s) * self.w
@@ -399,6 +461,8 @@ class Classifier:
         if len(self.reps) == 0:
             return np.zeros(len(S), int)
         combos = self.combos(S)
+        if self.product:
+            return self._product_index(combos)
         out = np.array([self.index.get(tuple(c), -1) for c in combos.tolist()], int)
         miss = out < 0
         if miss.any():
