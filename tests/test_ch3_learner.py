@@ -117,33 +117,55 @@ def test_same_seed_same_trajectory_and_learning(scenario):
     assert len(a[0]) != len(c[0]) or not np.array_equal(a[0], c[0])
 
 
-def test_re_segmentation_carries_q_over_by_eqs_3_3_and_3_4(scenario, monkeypatch):
-    import lab.learn.ch3 as learner_module
-    from lab.learn.qlearning import transfer_q
+def _hand_transfer(old, new, reps, Q_old, q_fresh):
+    """T (3.11) and Q by eqs. 3.3-3.4 with loops: t(j, i) = how many stored representatives s_k the old state
+    space puts in state j and the new one in state i (each classified one at a time); Q(new_i, a) =
+    sum_j t(j, i) Q(old_j, a) / sum_l t(l, i), and a new state no representative reaches starts at q_fresh."""
+    T = np.zeros((old.n_states, new.n_states))
+    for s_k in reps:
+        T[old.classify(s_k), new.classify(s_k)] += 1
+    Q = np.array([q_fresh] * new.n_states, float)
+    for i in range(new.n_states):
+        total = sum(T[j, i] for j in range(old.n_states))
+        if total:
+            Q[i] = sum(T[j, i] * Q_old[j] for j in range(old.n_states)) / total
+    return T, Q
 
-    calls = []
 
-    def spy(Q_old, T):
-        calls.append((Q_old.copy(), T.copy()))
-        return transfer_q(Q_old, T)
-
-    monkeypatch.setattr(learner_module, "transfer_q", spy)
-    sc = scenario.replace("learner", fit_threshold=0.3, min_data=4, max_segments=6)  # re-segments often
+@pytest.mark.parametrize("composite", ["occupied", "product"])
+def test_re_segmentation_carries_q_over_by_eqs_3_3_and_3_4(scenario, composite):
+    sc = scenario.replace("learner", fit_threshold=0.3, min_data=4, max_segments=3, composite=composite)
     sim = Simulation(sc, 3)
     agent = ch3.make_agent(sc, np.random.default_rng(3))
-    changed = 0
-    for t in range(30):
-        n_before = agent.n_states
+    before = {}
+    resegment = agent.space.resegment
+
+    def spy():  # the moment of the re-segmentation: Q and the state space still the old ones
+        before.update(Q=agent.Q.copy(), classifier=agent.classifier)
+        return resegment()
+
+    agent.space.resegment = spy
+    changed, fresh = 0, 0
+    for t in range(40):
+        n_splits = len(agent.splits)
         run_trial(sim, agent, t)
-        Q_old, T = calls[-1]
-        assert T.shape == (n_before, agent.n_states) and agent.Q.shape == (agent.n_states, 8)
-        assert np.all(T.sum(axis=0) >= 1)  # every new state holds representatives
-        W = T / T.sum(axis=0)
-        assert np.allclose(agent.Q, W.T @ Q_old)  # eq. 3.3 with the weights of eq. 3.4
-        if agent.n_states != n_before and n_before > 1:
+        old, new = before["classifier"], agent.classifier
+        q_fresh = np.full(agent.n_actions, sc.learner.q_init)
+        if len(agent.goal_s):
+            q_fresh[-1] = sc.learner.goal_q_init
+        T, Q = _hand_transfer(old, new, agent.space.s, before["Q"], q_fresh)
+        assert agent.Q.shape == (new.n_states, 8)
+        np.testing.assert_allclose(agent.Q, Q, rtol=1e-12, atol=1e-12)
+        if len(agent.splits) > n_splits and old.n_states > 1:
             changed += 1
-            # each new state's values are weighted means of old ones: re-used, never reset
-            assert np.all(agent.Q <= Q_old.max(axis=0) + 1e-9) and np.all(agent.Q >= Q_old.min(axis=0) - 1e-9)
-        if changed >= 2:
+            assert np.array_equal(agent.splits[-1].transfer, T)  # the matrix the learner used, entry by entry
+            reached = T.sum(axis=0) > 0
+            fresh += int((~reached).sum())
+            # each reached state's values are weighted means of old ones: re-used, never reset
+            assert np.all(agent.Q[reached] <= before["Q"].max(axis=0) + 1e-9)
+            assert np.all(agent.Q[reached] >= before["Q"].min(axis=0) - 1e-9)
+        if changed >= 3:
             break
-    assert changed >= 2
+    assert changed >= 3
+    # only the direct product has states no stored datum lies in (they start as never experienced)
+    assert (fresh > 0) == (composite == "product"), fresh

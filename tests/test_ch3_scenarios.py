@@ -31,6 +31,16 @@ def test_bad_learner_values_are_one_line_errors():
         load_scenario("ch3-shoot", ["ch3.vary='optimal_rate'"])
     with pytest.raises(UserError, match="unknown key 'epsilon'"):
         load_scenario("ch3-shoot", ["learner.epsilon=0.1"])
+    # the thesis's rules beside ours (3.6 step 3, 3.7)
+    with pytest.raises(UserError, match=r"\[learner\] split = 'kmeans': must be one of 'residual', 'cluster'$"):
+        load_scenario("ch3-shoot", ["learner.split='kmeans'"])
+    with pytest.raises(UserError, match=r"\[learner\] composite = 'direct': must be one of 'occupied', 'product'$"):
+        load_scenario("ch3-shoot", ["learner.composite='direct'"])
+    with pytest.raises(UserError, match=r"composite = 'product' with max_segments = 6: .* 6\^7 states; "
+                                        r"max_segments must be <= 5 with it$"):
+        load_scenario("ch3-exploration", ["learner.composite='product'"])  # its max_segments is 6
+    ok = load_scenario("ch3-shoot", ["learner.split='cluster'", "learner.composite='product'"]).learner
+    assert (ok.split, ok.composite) == ("cluster", "product")
 
 
 def test_ch3_shoot_writes_the_summary_metrics_and_figures(lab_cmd, tmp_path):

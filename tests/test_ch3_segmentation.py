@@ -11,6 +11,7 @@ from lab.learn.segmentation import (
     SensorSpace,
     best_split,
     blend,
+    cluster_split,
     fit_local_model,
     nearest,
     registration_target,
@@ -96,6 +97,44 @@ def test_best_split_cuts_two_linear_regimes_at_their_boundary():
     assert np.array_equal(side, s[:, 0] < 0.4)
 
 
+def test_cluster_split_is_two_clusters_of_the_sensor_values_not_the_regimes_boundary():
+    # 3.6 step 3 as written: "divide the data into two with a method of cluster analysis using weighted
+    # Euclidean norm as similarity". 40 equally spaced values on [0, 1]: 2-means from the two farthest data (0
+    # and 1) puts 0..0.487 (centroid 0.244) and 0.513..1 (0.756) apart, halfway, whatever the gradients --
+    # where the residual rule cuts at the kink (0.4, the test above)
+    s, sdot = kinked_data()
+    mask = cluster_split(s, np.ones(len(s)), np.ones(1), min_size=3)
+    side = mask if mask[0] else ~mask
+    assert np.array_equal(side, s[:, 0] < 0.5)
+    # the weighted norm is the similarity: feature 2 spreads 0..10 but weighs 0.01, so feature 1 decides
+    S2 = np.hstack([s, 10 * np.random.default_rng(0).permutation(s[:, 0])[:, None]])
+    mask = cluster_split(S2, np.ones(len(s)), np.array([1.0, 0.01]), min_size=3)
+    assert np.array_equal(mask if mask[0] else ~mask, s[:, 0] < 0.5)
+    # a side with fewer than min_size data: no split (0 and 0.1 against 0.9..1.0)
+    lopsided = np.array([[0.0], [0.1], [0.9], [0.92], [0.94], [0.96], [1.0]])
+    assert cluster_split(lopsided, np.ones(7), np.ones(1), min_size=3) is None
+    assert cluster_split(lopsided, np.ones(7), np.ones(1), min_size=2).tolist() == [True, True] + [False] * 5
+
+
+def test_cluster_rule_splits_where_the_clusters_are_until_each_region_fits():
+    # the same kinked data under split = "cluster": halves at 0.5 (the upper one is linear and stays), the
+    # lower half again at 0.25 (the lower quarter is flat and stays), then 0.256..0.487 at 0.375; the last
+    # piece (0.385..0.487, 5 data with the kink) is below 2 * min_data and stays -- four regions where the
+    # residual rule made two
+    s, sdot = kinked_data()
+    sp = SensorSpace(1, 1, params(eps=0.01, split="cluster"))
+    for x, y in zip(s, sdot, strict=True):
+        sp.register(0, x, y, -0.1)
+    assert [(x.criterion, x.segment, x.new_segment) for x in sp.resegment()] == [
+        ("model", 0, 1), ("model", 0, 2), ("model", 2, 3)]
+    ranges = sorted((s[sp.label == g, 0].min(), s[sp.label == g, 0].max()) for g in range(4))
+    assert np.round(ranges, 3).tolist() == [[0.0, 0.231], [0.256, 0.359], [0.385, 0.487], [0.513, 1.0]]
+    residual = SensorSpace(1, 1, params(eps=0.01, split="residual"))
+    for x, y in zip(s, sdot, strict=True):
+        residual.register(0, x, y, -0.1)
+    assert len(residual.resegment()) == 1
+
+
 def test_model_segmentation_splits_once_at_the_boundary_and_stops():
     s, sdot = kinked_data()
     sp = SensorSpace(1, 1, params(eps=0.01))
@@ -177,3 +216,36 @@ def test_an_unoccupied_combination_takes_the_state_of_the_nearest_representative
     assert c.combos(np.array([[0.62]])).tolist() == [[1, 0]]
     assert c.classify(np.array([0.62])) == 1
     assert c.classify_many(np.array([[0.62], [0.1]])).tolist() == [1, 0]
+
+
+def test_the_direct_product_has_every_combination_as_a_state():
+    # 3.7 as written (composite = "product"), the example of Fig. 3.3: primitive 0 cut at 0.5 (2 segments),
+    # primitive 1 at 0.25 and 0.75 (3): 2 x 3 = 6 states, numbered (segment of 0) * 3 + (segment of 1);
+    # the data occupy four of them
+    s = np.array([[0.1], [0.4], [0.6], [0.9], [0.1], [0.4], [0.6], [0.9]])
+    m = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    label = np.array([0, 0, 1, 1, 0, 1, 1, 2])
+    c = Classifier(s, m, label, 2, np.ones(1), product=True)
+    assert c.states.tolist() == [[0, 0], [0, 1], [0, 2], [1, 0], [1, 1], [1, 2]]
+    assert c.n_states == 6 and c.n_occupied == 4
+    assert c.state_of_rep.tolist() == [0, 1, 4, 5, 0, 1, 4, 5]
+    assert [c.classify(np.array([x])) for x in (0.05, 0.45, 0.55, 2.0)] == [0, 1, 4, 5]
+    assert c.classify_many(np.array([[0.05], [0.45], [0.55], [2.0]])).tolist() == [0, 1, 4, 5]
+
+
+def test_the_direct_product_keeps_each_primitives_own_segments_where_no_datum_lies():
+    # the case of the occupied reading above: at 0.62 primitive 0 says segment 1 and primitive 1 says
+    # segment 0. The product has that combination as a state of its own (1 * 2 + 0 = 2); the occupied reading
+    # sends it to the state of the nearest representative, (1, 1)
+    s = np.array([[0.0], [1.0], [0.2], [1.2]])
+    m = np.array([0, 0, 1, 1])
+    label = np.array([0, 1, 0, 1])
+    product = Classifier(s, m, label, 2, np.ones(1), product=True)
+    assert product.states.tolist() == [[0, 0], [0, 1], [1, 0], [1, 1]] and product.n_occupied == 2
+    assert product.classify(np.array([0.62])) == 2 and product.classify_many(np.array([[0.62]])).tolist() == [2]
+    occupied = Classifier(s, m, label, 2, np.ones(1))
+    assert occupied.states[occupied.classify(np.array([0.62]))].tolist() == [1, 1]
+    # a primitive without data is one "segment" (-1) of the product
+    c = Classifier(s, m, label, 3, np.ones(1), product=True)
+    assert c.states.tolist() == [[0, 0, -1], [0, 1, -1], [1, 0, -1], [1, 1, -1]]
+    assert c.classify(np.array([0.62])) == 2

@@ -61,7 +61,8 @@ def test_strategy_escalates_when_the_nearest_module_cannot_and_descends_through_
     h = stub_hierarchy()
     s = TaskStrategy(P.handle_threshold)
     s.target = Contribution.one(0)
-    situate(h, 4)  # g of bottom module 0 at state 4: 0.0625 < 0.5
+    h.observe(Contribution.one(4), None, learn=False)  # as situate(h, 4), and layer 1's clock starts an action
+    assert h.clocks[1].seg is not None and h.clocks[1].seg.command is None
     d = s.decide(h)
     assert d.chain[0].layer == 0 and d.chain[0].module == 0 and not d.chain[0].activated
     assert d.chain[0].q < P.handle_threshold
@@ -70,7 +71,8 @@ def test_strategy_escalates_when_the_nearest_module_cannot_and_descends_through_
     assert d.active == (1, 0)
     assert np.argmax(d.behavior[0]) == 1
     # the command lasts while the higher action lasts (the segment of layer 1's clock)
-    assert h.clocks[1].seg is None or h.clocks[1].seg.command == 1
+    seg = h.clocks[1].seg
+    assert (seg.command, seg.commander) == (int(h.layers[0].ids[1]), int(h.layers[1].ids[0]))
     # the robot moves to state 1: bottom module 0 can handle it now -> control returns down
     situate(h, 1)
     d = s.decide(h)

@@ -37,23 +37,30 @@ def test_all_modules_learn_from_one_transition_each_with_its_own_goal():
     assert layer.n_updates == 1
 
 
-def test_goal_state_activation_is_one_at_the_goal_after_learning():
-    """Random walk on the chain; every module learns from every transition, then g(goal) = 1."""
+def test_learned_goal_state_activations_rank_the_modules_by_the_distance_to_their_goals():
+    """Random walk on the chain; every module learns from every transition. g = 1 at a module's goal holds by
+    construction (4.2.1), so what learning must show is elsewhere: g falls off with the distance from the goal
+    on both sides (Fig. 4.2), and at every situation the module whose goal is nearer is the more active."""
     rng = np.random.default_rng(0)
     layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, alpha=0.3, gamma=0.8))
     for g in (1, 4, 7):
         layer.add(g)
+    untrained = layer.state_activations(np.arange(N))
+    assert np.all(untrained[layer.goals[:, None] != np.arange(N)[None, :]] == 0)  # nothing known yet
     x = 4.0
     for _ in range(20000):
         a = int(rng.integers(2))
         x2 = float(np.clip(x + (0.5 if a else -0.5) + rng.normal(0, 0.05), 0, N - 1))
         layer.learn(at(x), Contribution.one(a), at(x2))
         x = x2
+    G = layer.state_activations(np.arange(N))
     for m, g in enumerate(layer.goals):
-        gs = layer.activations(Contribution.one(int(g)))
-        assert gs[m] == pytest.approx(1.0)
-        others = [layer.activations(Contribution.one(i))[m] for i in range(N) if abs(i - g) >= 2]
-        assert max(others) < 0.9  # it falls off away from the goal (Fig. 4.2)
+        left, right = G[m, :g][::-1], G[m, g + 1:]  # from the goal's neighbours outwards
+        assert np.all(np.diff(left) < 0) and np.all(np.diff(right) < 0) and G[m].min() > 0, G[m]
+    for x in np.arange(0.0, N - 1 + 1e-9, 0.25):  # situations between the representative states too
+        g, d = layer.activations(at(float(x))), np.abs(x - layer.goals)
+        nearer = d[:, None] + 0.5 <= d[None, :]  # module i's goal at least half a state nearer than j's
+        assert np.all((g[:, None] > g[None, :])[nearer]), (x, g)
     # the policy leads to the goal: at state 2, module of goal 4 goes right (action 1), module of goal 1 left
     assert np.argmax(layer.policy(1, Contribution.one(2))) == 1
     assert np.argmax(layer.policy(0, Contribution.one(2))) == 0
@@ -84,10 +91,16 @@ def test_a_new_module_may_need_fewer_visits_than_a_moved_one():
 
 
 def test_no_neighbour_no_change():
-    layer = chain_layer([0, 4], profile=0.4)
-    assert layer.distribute(at(2.5)) is None  # contributions 0.5 / 0.5 do not exceed T = 0.6
-    layer = Layer(0, np.arange(N), np.arange(2), LayerParams(replay=0, neighbor=0.6))
-    assert layer.distribute(at(2.5)) is None
+    # step 2 of 4.2.4: no representative state's contribution exceeds T -> exit, whatever steps 5-7 would do.
+    # T = 0.6 here; at 2.5 the contributions are 0.5 / 0.5 (states 2, 3), at 2.3 0.7 / 0.3.
+    far = chain_layer([8], profile=0.4, neighbor=0.6)  # g of the module at 8 is 0.4^5 or less at 2, 3
+    assert far.distribute(at(2.5)) is None and far.n_modules == 1
+    ev = far.distribute(at(2.3))  # with a neighbour (state 2) step 5 adds a module there
+    assert ev.kind == "added" and ev.goal == 2
+    dense = chain_layer([2, 3, 4], profile=0.9, delete_above=0.8, neighbor=0.6)
+    assert dense.distribute(at(2.5)) is None and dense.goals.tolist() == [2, 3, 4]
+    ev = dense.distribute(at(2.7))  # neighbour 3: its module's others have 0.9 there -> step 6 deletes it
+    assert ev.kind == "deleted" and dense.goals.tolist() == [2, 4]
 
 
 def test_delete_where_the_others_are_high():
@@ -160,8 +173,9 @@ def test_an_added_module_is_trained_on_the_replay():
         x = x2
     layer.add(6)
     g = layer.state_activations(np.arange(N))[0]
-    assert g[6] == pytest.approx(1.0, abs=0.05)
-    assert g[5] > g[3] > g[1] > 0  # it already knows how close each state is to its goal
+    # it already knows how close each state is to its goal, on both sides (g = 1 at the goal itself holds
+    # by construction, trained or not)
+    assert np.all(np.diff(g[:6]) > 0) and g[7] > g[8] > 0, g
     assert np.argmax(layer.policy(0, Contribution.one(3))) == 1
 
 
