@@ -101,7 +101,8 @@ def test_variants_and_ball_change_run(lab_cmd, tmp_path):
 
 
 def test_a_short_seeded_run_learns_to_shoot(lab_cmd, tmp_path):
-    # 150 trials of the learner alone (about 15 s): no goal in the first 20 trials, most in the last 20
+    # 150 trials of the learner alone (about 15 s on an idle core): the success rate of the last 20 trials at
+    # least 0.4 above that of the first 20 (seed 4 scores 0 of the first 20 and 16 of the last 20)
     proc = lab_cmd("run", "ch3-shoot", "--seed", "4", "--trials", "150", "--set", "baseline.enabled=false",
                    "--set", "ch3.snapshots=0", "--set", "ch3.trajectories=0", "--out", str(tmp_path), "--no-progress")
     assert proc.returncode == 0, proc.stderr

@@ -135,6 +135,7 @@ def test_invalid_requests_are_refused_and_nothing_changes(command):
         w.request(command)
     s = w.step((0.0, 0.0))
     assert s.ball == before.ball and s.ball_diameter == before.ball_diameter
+    assert s.robot == before.robot and s.rolling_friction == before.rolling_friction
 
 
 def test_torque_grid_and_primitives():

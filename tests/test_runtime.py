@@ -76,7 +76,7 @@ def test_pause_stops_the_counter_and_play_restarts_it(live):
 
 
 def test_bad_values_are_refused_and_nothing_changes(live):
-    d0 = live.frame.last.snapshot.ball_diameter
+    d0, speed0, seed0 = live.frame.last.snapshot.ball_diameter, live.frame.speed, live.frame.seed
     with pytest.raises(UserError, match=r"ball diameter = 5.0: must be a number in \[0.05, 1\]"):
         live.call(SetBallDiameter(5.0))
     with pytest.raises(UserError, match="exploration rate = 1.5"):
@@ -94,6 +94,7 @@ def test_bad_values_are_refused_and_nothing_changes(live):
     live.call(StepOnce(3))
     f = live.wait_for(lambda f: f.step >= 3)
     assert f.last.snapshot.ball_diameter == d0 and f.scenario.name == "random-walk"
+    assert f.speed == speed0 and f.seed == seed0 and f.mode == "paused"
     assert "outside the field" in f.notice.text and f.notice.level == "warning"
 
 
@@ -188,6 +189,6 @@ def test_a_live_ch3_session_runs_the_real_learner_and_its_view_draws_it():
     rt = Runtime("ch3-shoot", seed=0, mode="paused")
     f = rt.advance(600)
     assert f.agent_name == "ch3" and isinstance(f.learner, Ch3Snapshot)
-    assert f.step == 600 and f.trial >= 1  # 600 steps of 30 ms outlast the 8 s time limit
+    assert f.step == 600 and f.trial >= 1  # 600 steps of 30 ms (18 s) outlast the 12 s time limit
     assert sum(f.learner.n_data) > 0 and f.learner.q.shape[0] == len(f.learner.states)
     assert view_for(f.learner).__name__ == "Ch3View"

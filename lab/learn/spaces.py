@@ -9,11 +9,13 @@
 
   - ``"first"`` (our choice for 4.3): the first part present in the given order takes it all -- the
     perspective camera's finer view of the goal, when it has one, else the omnidirectional view. Every
-    representative state is then a whole situation, so a module's value at its goal state is the value
-    of being at its goal and g = V / V(goal) is a fair normalisation.
+    representative state is then a whole situation, so a module's value at a representative state is the
+    value of being in that situation, on the scale of the goal state activation g = clip(V, 0, 1)
+    (:meth:`lab.learn.modules.Layer.activations`).
   - ``"share"``: every part present takes an equal share (an additive composite). With two cameras that
     both see the goal, a representative state is then half a situation; the values at single
-    representative states stay small and g = V / V(goal) saturates, which is why 4.3 does not use it.
+    representative states are those of half situations and say little (scenarios/README.md, chapter 4),
+    which is why 4.3 does not use it.
 * :func:`activation_pattern` -- a higher layer's state (4.2.3): the normalised pattern of the goal state
   activations of the lower layer's modules. :func:`complementary` and :func:`multiplicative` combine the
   patterns of several lower layers (5.3.2, 5.3.1) for chapter 5.
