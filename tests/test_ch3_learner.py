@@ -117,19 +117,42 @@ def test_same_seed_same_trajectory_and_learning(scenario):
     assert len(a[0]) != len(c[0]) or not np.array_equal(a[0], c[0])
 
 
-def _hand_transfer(old, new, reps, Q_old, q_fresh):
+def _hand_transfer(old, new, reps, Q_old, parent):
     """T (3.11) and Q by eqs. 3.3-3.4 with loops: t(j, i) = how many stored representatives s_k the old state
     space puts in state j and the new one in state i (each classified one at a time); Q(new_i, a) =
-    sum_j t(j, i) Q(old_j, a) / sum_l t(l, i), and a new state no representative reaches starts at q_fresh."""
+    sum_j t(j, i) Q(old_j, a) / sum_l t(l, i), and a new state no representative reaches takes the values
+    of old state parent(i)."""
     T = np.zeros((old.n_states, new.n_states))
     for s_k in reps:
         T[old.classify(s_k), new.classify(s_k)] += 1
-    Q = np.array([q_fresh] * new.n_states, float)
+    Q = np.zeros((new.n_states, Q_old.shape[1]))
     for i in range(new.n_states):
         total = sum(T[j, i] for j in range(old.n_states))
         if total:
             Q[i] = sum(T[j, i] * Q_old[j] for j in range(old.n_states)) / total
+        else:
+            Q[i] = Q_old[parent(i)]
     return T, Q
+
+
+def _hand_parent(old, new, segments_before, split_events):
+    """The old product state a new one comes from: each primitive's segment, a segment made by this trial's
+    splits (numbered on from the segments there were, in the order made) replaced by the one it was split
+    from, a primitive that had no data by -1; found by its row in the old states."""
+    made = {p: {} for p in range(len(segments_before))}
+    for e in split_events:
+        made[e.primitive][segments_before[e.primitive] + len(made[e.primitive])] = e.region
+    rows = {tuple(r): j for j, r in enumerate(old.states.tolist())}
+
+    def parent(i):
+        combo = []
+        for p, c in enumerate(new.states[i].tolist()):
+            while c >= segments_before[p] > 0:
+                c = made[p][c]
+            combo.append(c if segments_before[p] else -1)
+        return rows[tuple(combo)]
+
+    return parent
 
 
 @pytest.mark.parametrize("composite", ["occupied", "product"])
@@ -141,31 +164,32 @@ def test_re_segmentation_carries_q_over_by_eqs_3_3_and_3_4(scenario, composite):
     resegment = agent.space.resegment
 
     def spy():  # the moment of the re-segmentation: Q and the state space still the old ones
-        before.update(Q=agent.Q.copy(), classifier=agent.classifier)
+        before.update(Q=agent.Q.copy(), classifier=agent.classifier,
+                      segments=[len(s) for s in agent.space.segments])
         return resegment()
 
     agent.space.resegment = spy
-    changed, fresh = 0, 0
+    changed, unreached = 0, 0
     for t in range(40):
-        n_splits = len(agent.splits)
+        n_splits = sum(agent.n_splits.values())
         run_trial(sim, agent, t)
+        new_splits = sum(agent.n_splits.values()) - n_splits
+        events = agent.splits[len(agent.splits) - new_splits:] if new_splits else []
         old, new = before["classifier"], agent.classifier
-        q_fresh = np.full(agent.n_actions, sc.learner.q_init)
-        if len(agent.goal_s):
-            q_fresh[-1] = sc.learner.goal_q_init
-        T, Q = _hand_transfer(old, new, agent.space.s, before["Q"], q_fresh)
+        parent = _hand_parent(old, new, before["segments"], events) if composite == "product" else None
+        T, Q = _hand_transfer(old, new, agent.space.s, before["Q"], parent)
         assert agent.Q.shape == (new.n_states, 8)
         np.testing.assert_allclose(agent.Q, Q, rtol=1e-12, atol=1e-12)
-        if len(agent.splits) > n_splits and old.n_states > 1:
+        reached = T.sum(axis=0) > 0
+        unreached += int((~reached).sum())
+        if events and old.n_states > 1:
             changed += 1
-            assert np.array_equal(agent.splits[-1].transfer, T)  # the matrix the learner used, entry by entry
-            reached = T.sum(axis=0) > 0
-            fresh += int((~reached).sum())
+            assert np.array_equal(events[-1].transfer, T)  # the matrix the learner used, entry by entry
             # each reached state's values are weighted means of old ones: re-used, never reset
             assert np.all(agent.Q[reached] <= before["Q"].max(axis=0) + 1e-9)
             assert np.all(agent.Q[reached] >= before["Q"].min(axis=0) - 1e-9)
         if changed >= 3:
             break
     assert changed >= 3
-    # only the direct product has states no stored datum lies in (they start as never experienced)
-    assert (fresh > 0) == (composite == "product"), fresh
+    # only the direct product has states no stored datum lies in
+    assert (unreached > 0) == (composite == "product"), unreached

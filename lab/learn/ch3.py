@@ -38,6 +38,7 @@ from lab.learn.segmentation import (
     Classifier,
     SegmentationParams,
     SensorSpace,
+    Split,
     registration_target,
 )
 from lab.learn.snapshots import Ch3Snapshot, Projection, Segment, SplitEvent
@@ -95,10 +96,10 @@ class LearnerConfig:
                        "and every cut along one feature, the one whose two local fits leave the smallest "
                        "residual.", choices=SPLIT_RULES)
     composite: str = param("occupied", "The composite state space (3.7). product: the thesis's direct product of "
-                           "the primitives' segmentations, every combination a state (a state no datum lies in "
-                           "starts at q_init); occupied: ours, only the combinations stored data occupy, and a "
-                           "sensor vector in any other takes its nearest representative's state.",
-                           choices=COMPOSITES)
+                           "the primitives' segmentations, every combination a state (one no datum lies in "
+                           "keeps its Q, or takes that of the state it was split from); occupied: ours, only the "
+                           "combinations stored data occupy, and a sensor vector in any other takes its nearest "
+                           "representative's state.", choices=COMPOSITES)
     ridge: float = param(0.1, "Shrinkage of the local models' slopes (lambda / n on standardised inputs; 0: plain "
                          "least squares).", lo=0.0, hi=1e6)
     count_power: float = param(0.5, "A datum weighs count ** count_power in the regressions (0: all equal).",
@@ -489,41 +490,55 @@ class SegmentingLearner(_PrimitiveActions):
         new = self.classifier
         n_old, n_new = old.n_states, new.n_states
         old_states = old.classify_many(new.reps) if len(old.reps) else np.zeros(len(new.reps), int)
-        self.Q, self.N, T = self._transfer(old_states, new.state_of_rep, n_old, n_new)
+        self.Q, self.N, T = self._transfer(old_states, new.state_of_rep, n_old, n_new, old, splits)
         for sp in splits:
             self.n_splits[sp.criterion] += 1
             self.splits.append(SplitEvent(self.step_count, self.trial, sp.primitive, sp.segment, sp.criterion,
                                           sp.residual_variance, n_old, n_new, T))
         self.splits = self.splits[-50:]
 
-    def _transfer(self, old_states: np.ndarray, new_states: np.ndarray, n_old: int, n_new: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def _transfer(self, old_states: np.ndarray, new_states: np.ndarray, n_old: int, n_new: int,
+                  old: Classifier, splits: list[Split]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Q and the update counts of the new state space by eqs. 3.3-3.4 (3.11), and T when it is small.
 
         T is built over the states the representatives reach only (the direct product of 3.7 can have far
         more states than data; the other rows and columns of T are zero). A new state no representative
-        reaches -- only the product has them; eq. 3.4 divides by zero there -- starts as a state never
-        experienced: Q = q_init (goal_q_init for the goal-directed action once it is available), no updates."""
+        reaches -- only the product has them; eq. 3.4 divides by zero there -- takes the values of the old
+        state it comes from (:meth:`_parent_states`): its own when nothing was split, so what the robot
+        learned in a state no datum lies in is kept, and the values of the state it was split from after a
+        split (our choice)."""
         old_used, old_i = np.unique(old_states, return_inverse=True)
         new_used, new_i = np.unique(new_states, return_inverse=True)
         T_used = transfer_matrix(old_i.reshape(-1), new_i.reshape(-1), len(old_used), len(new_used))
         Q = np.empty((n_new, self.n_actions))
-        Q[:] = self._q_fresh()
         N = np.zeros((n_new, self.n_actions))
         Q[new_used] = transfer_q(self.Q[old_used], T_used)
         N[new_used] = transfer_counts(self.N[old_used], T_used)
+        rest = np.setdiff1d(np.arange(n_new), new_used)
+        if rest.size:
+            parents = self._parent_states(old, self.classifier, splits, rest)
+            Q[rest], N[rest] = self.Q[parents], self.N[parents]
         T = None
         if n_old * n_new <= 10000:
             T = np.zeros((n_old, n_new))
             T[np.ix_(old_used, new_used)] = T_used
         return Q, N, T
 
-    def _q_fresh(self) -> np.ndarray:
-        """The Q row of a state never experienced (the initial values)."""
-        q = np.full(self.n_actions, self.cfg.q_init)
-        if self.cfg.goal_action and len(self.goal_s):
-            q[-1] = self.cfg.goal_q_init
-        return q
+    @staticmethod
+    def _parent_states(old: Classifier, new: Classifier, splits: list[Split], states: np.ndarray) -> np.ndarray:
+        """The old product state each new product state comes from: its combination of segments with every
+        segment made by this re-segmentation's splits replaced by the one it was split from (a primitive that
+        had no data before: the dummy -1)."""
+        combos = new.states[states].copy()
+        had = old.padded_label.max(axis=1) >= 0
+        for p in range(new.n_primitives):
+            origin = np.arange(int(new.n_segments[p]))
+            for sp in splits:  # in the order they were made: a half split again resolves to its origin
+                if sp.primitive == p:
+                    origin[sp.new_segment] = origin[sp.segment]
+            col = combos[:, p]
+            combos[:, p] = np.where(col < 0, -1, origin[np.maximum(col, 0)]) if had[p] else -1
+        return old._product_index(combos)
 
     @property
     def n_occupied(self) -> int:
