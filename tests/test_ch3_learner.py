@@ -157,7 +157,9 @@ def _hand_parent(old, new, segments_before, split_events):
 
 @pytest.mark.parametrize("composite", ["occupied", "product"])
 def test_re_segmentation_carries_q_over_by_eqs_3_3_and_3_4(scenario, composite):
-    sc = scenario.replace("learner", fit_threshold=0.3, min_data=4, max_segments=3, composite=composite)
+    # settings that re-segment often in 3 s trials (the residual rule splits sooner than 2-means here)
+    sc = scenario.replace("learner", fit_threshold=0.3, min_data=4, max_segments=3, composite=composite,
+                          split="residual")
     sim = Simulation(sc, 3)
     agent = ch3.make_agent(sc, np.random.default_rng(3))
     before = {}

@@ -32,7 +32,7 @@ def test_bad_learner_values_are_one_line_errors():
     with pytest.raises(UserError, match="unknown key 'epsilon'"):
         load_scenario("ch3-shoot", ["learner.epsilon=0.1"])
     # the thesis's rules beside ours (3.6 step 3, 3.7)
-    with pytest.raises(UserError, match=r"\[learner\] split = 'kmeans': must be one of 'residual', 'cluster'$"):
+    with pytest.raises(UserError, match=r"\[learner\] split = 'kmeans': must be one of 'cluster', 'residual'$"):
         load_scenario("ch3-shoot", ["learner.split='kmeans'"])
     with pytest.raises(UserError, match=r"\[learner\] composite = 'direct': must be one of 'occupied', 'product'$"):
         load_scenario("ch3-shoot", ["learner.composite='direct'"])
@@ -102,7 +102,7 @@ def test_variants_and_ball_change_run(lab_cmd, tmp_path):
 
 def test_a_short_seeded_run_learns_to_shoot(lab_cmd, tmp_path):
     # 150 trials of the learner alone (about 15 s on an idle core): the success rate of the last 20 trials at
-    # least 0.4 above that of the first 20 (seed 4 scores 0 of the first 20 and 16 of the last 20)
+    # least 0.4 above that of the first 20 (seed 4 scores 0 of the first 20 and 19 of the last 20)
     proc = lab_cmd("run", "ch3-shoot", "--seed", "4", "--trials", "150", "--set", "baseline.enabled=false",
                    "--set", "ch3.snapshots=0", "--set", "ch3.trajectories=0", "--out", str(tmp_path), "--no-progress")
     assert proc.returncode == 0, proc.stderr

@@ -136,8 +136,9 @@ def test_cluster_rule_splits_where_the_clusters_are_until_each_region_fits():
 
 
 def test_model_segmentation_splits_once_at_the_boundary_and_stops():
+    # the residual rule (split = "residual", ours): one cut at the kink makes both regions exact
     s, sdot = kinked_data()
-    sp = SensorSpace(1, 1, params(eps=0.01))
+    sp = SensorSpace(1, 1, params(eps=0.01, split="residual"))
     for x, y in zip(s, sdot, strict=True):
         sp.register(0, x, y, -0.1)
     splits = sp.resegment()
@@ -160,7 +161,8 @@ def test_reward_split_has_priority_and_its_regions_are_not_split_by_the_model():
     s = np.array([[a, b] for a in g for b in g])
     sdot = np.stack([np.zeros(len(s)), np.where(s[:, 1] < 0.5, 0.0, s[:, 1] - 0.5)], axis=1)
     r = np.where(s[:, 0] > 0.6, 1.0, -0.1)
-    kw = dict(weights=np.ones(2), eps=0.01, fit_threshold=1e-4, reward_threshold=1e-3, min_data=5)
+    kw = dict(weights=np.ones(2), eps=0.01, fit_threshold=1e-4, reward_threshold=1e-3, min_data=5,
+              split="residual")  # the residual rule cuts where the reward steps (2-means cuts the square diagonally)
 
     sp = SensorSpace(1, 2, params(**kw))
     for x, y, rr in zip(s, sdot, r, strict=True):

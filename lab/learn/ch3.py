@@ -90,11 +90,11 @@ class LearnerConfig:
     reward_split: bool = param(True, "Split regions by the reward distribution (3.8).")
     min_data: int = param(6, "Fewest data on each side of a split.", lo=1, hi=1000)
     max_segments: int = param(3, "Most segments per action primitive.", lo=1, hi=1000)
-    split: str = param("residual", "Where an inconsistent region is cut in two (3.6 step 3; the reward splits of "
+    split: str = param("cluster", "Where an inconsistent region is cut in two (3.6 step 3; the reward splits of "
                        "3.8 too). cluster: the thesis's rule, two clusters of the region's sensor values "
                        "(2-means) under the weighted Euclidean norm; residual: ours, of the 2-means partition "
                        "and every cut along one feature, the one whose two local fits leave the smallest "
-                       "residual.", choices=SPLIT_RULES)
+                       "residual (it measured worse, scenarios/README.md).", choices=SPLIT_RULES)
     composite: str = param("occupied", "The composite state space (3.7). product: the thesis's direct product of "
                            "the primitives' segmentations, every combination a state (one no datum lies in "
                            "keeps its Q, or takes that of the state it was split from); occupied: ours, only the "

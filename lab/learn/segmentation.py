@@ -222,10 +222,10 @@ class SegmentationParams:
     count_power: float = 0.5  # a datum's regression weight is count ** count_power
     reward_split: bool = True
     ridge: float = 0.0  # shrinkage of the local models' slopes (see fit_local_model)
-    split: str = "residual"  # where a region is cut: "cluster" (3.6 step 3, cluster_split) or "residual"
+    split: str = "cluster"  # where a region is cut: "cluster" (3.6 step 3, cluster_split) or "residual" (ours)
 
 
-SPLIT_RULES = ("residual", "cluster")
+SPLIT_RULES = ("cluster", "residual")
 
 
 @dataclass(frozen=True)
