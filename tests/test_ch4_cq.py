@@ -7,7 +7,7 @@ import pytest
 
 from lab.learn import cq
 from lab.learn.cq import Batch, Contribution, multilinear
-from lab.learn.spaces import CompositeSpace, ImageSpace, activation_pattern, complementary, multiplicative
+from lab.learn.spaces import CompositeSpace, ImageSpace, activation_pattern
 from lab.sense.features import Centroid
 
 # two representative states x two representative actions, one module
@@ -117,5 +117,3 @@ def test_higher_layer_state_is_the_normalised_activation_pattern():
     assert p.idx.tolist() == [0, 2] and p.w.tolist() == pytest.approx([0.4, 0.6])
     assert activation_pattern(np.zeros(3)) is None
     assert activation_pattern(np.array([0.0, 3e-13, 1e-14])) is None  # all but nil: no lower module is active
-    np.testing.assert_allclose(complementary([[1, 2], [3]]), [1, 2, 3])
-    np.testing.assert_allclose(multiplicative([[1, 2], [3, 4]]), [3, 4, 6, 8])

@@ -80,18 +80,9 @@ class GridWalk:
 
 
 @dataclass(frozen=True)
-class Ch4Config:
-    """[learner]: the multi-layered learning system of chapter 4 (4.2.2-4.2.6, 4.3.1)."""
+class ModulesConfig:
+    """The learning modules and layers of chapters 4 and 5 (4.2.2-4.2.6): shared [learner] keys."""
 
-    obj: str = param("goal", "The object whose image centroid makes the bottom state (4.3: only the goal).",
-                     choices=("goal", "ball"))
-    cameras: tuple[str, ...] = param(("perspective", "omni"), "Cameras of the bottom space, in priority order.")
-    perspective_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the perspective image.",
-                                              lo=2, hi=64)
-    omni_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the omni image.", lo=2, hi=64)
-    lost_states: bool = param(False, "Add 'lost into the left / right' states to each image space (5.5.1).")
-    composite: str = param("first", "How the cameras share a situation: 'first' seen camera takes it all, or "
-                           "'share' equally (see lab/learn/spaces.py).", choices=("first", "share"))
     torque_grid: int = param(3, "Representative torques per wheel (4.3.1: 3, i.e. 3 x 3 actions).", lo=2, hi=9)
     alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
     gamma: float = param(0.5, "Discount per bottom transition (an action lasts until the state changes).",
@@ -140,22 +131,6 @@ class Ch4Config:
     commit: bool = param(True, "4.2.6: a higher module in control of the task keeps it while the action it "
                          "commanded runs (the search for a module that can handle is redone when it ends); "
                          "false: at every step.")
-    epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
-    reached: str = param("state", "When a target counts as reached: the situation's nearest representative state "
-                         "is the target's ('state'), or the goal of the bottom module nearest the target "
-                         "('module', as 4.3.2 reads: 'reached the target position using this module').",
-                         choices=("state", "module"))
-    learn_in_task: bool = param(False, "Keep learning (and distributing) while pursuing a target.")
-    task_modules: bool = param(True, "Give a target to a task module in every layer (5.5.1), which the "
-                               "self-distribution never moves or deletes.")
-
-    def check(self) -> str:
-        bad = [c for c in self.cameras if c not in ("perspective", "omni")]
-        if bad or not self.cameras:
-            return f"cameras = {list(self.cameras)}: each must be 'perspective' or 'omni'"
-        if len(set(self.cameras)) != len(self.cameras):
-            return f"cameras = {list(self.cameras)}: a camera is listed twice"
-        return ""
 
     def hierarchy_params(self) -> HierarchyParams:
         common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
@@ -172,6 +147,37 @@ class Ch4Config:
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
                                layer_every=self.layer_every, record=self.record,
                                handle_threshold=self.handle_threshold)
+
+
+@dataclass(frozen=True)
+class Ch4Config(ModulesConfig):
+    """[learner]: the multi-layered learning system of chapter 4 (4.2.2-4.2.6, 4.3.1)."""
+
+    obj: str = param("goal", "The object whose image centroid makes the bottom state (4.3: only the goal).",
+                     choices=("goal", "ball"))
+    cameras: tuple[str, ...] = param(("perspective", "omni"), "Cameras of the bottom space, in priority order.")
+    perspective_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the perspective image.",
+                                              lo=2, hi=64)
+    omni_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the omni image.", lo=2, hi=64)
+    lost_states: bool = param(False, "Add 'lost into the left / right' states to each image space (5.5.1).")
+    composite: str = param("first", "How the cameras share a situation: 'first' seen camera takes it all, or "
+                           "'share' equally (see lab/learn/spaces.py).", choices=("first", "share"))
+    epsilon: float = param(0.0, "Probability of a random action while pursuing a target.", lo=0.0, hi=1.0)
+    reached: str = param("state", "When a target counts as reached: the situation's nearest representative state "
+                         "is the target's ('state'), or the goal of the bottom module nearest the target "
+                         "('module', as 4.3.2 reads: 'reached the target position using this module').",
+                         choices=("state", "module"))
+    learn_in_task: bool = param(False, "Keep learning (and distributing) while pursuing a target.")
+    task_modules: bool = param(True, "Give a target to a task module in every layer (5.5.1), which the "
+                               "self-distribution never moves or deletes.")
+
+    def check(self) -> str:
+        bad = [c for c in self.cameras if c not in ("perspective", "omni")]
+        if bad or not self.cameras:
+            return f"cameras = {list(self.cameras)}: each must be 'perspective' or 'omni'"
+        if len(set(self.cameras)) != len(self.cameras):
+            return f"cameras = {list(self.cameras)}: a camera is listed twice"
+        return ""
 
 
 def bottom_space(cfg: Ch4Config) -> CompositeSpace:

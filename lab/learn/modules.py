@@ -21,8 +21,13 @@ follows -- small for a goal the robot only passes through -- so g saturates at 1
 
 Representative states and actions are named by *keys*: at the bottom the key is the state index; at a
 higher layer the keys are the ids of the lower layer's modules (its representative states and actions,
-4.2.3), which come and go while the lower layer distributes itself. Keys are kept in increasing order, so
-that adding a module (a new, larger id) appends and deleting one removes a row or column in place.
+4.2.3), which come and go while the lower layer distributes itself; a layer on several lower layers (5.3)
+encodes (input, id) pairs in its keys (:func:`~lab.learn.spaces.state_keys`). Keys are kept in increasing
+order; a new lower module inserts states and actions where its keys sort, a deleted one removes them.
+
+*Goals.* A module's goal is one representative state, or -- for a task module of a multiplicative layer
+(5.5.1: "reach the ball" on ball x goal) -- a *marginal*: every state whose component of one input is a
+given lower module, whatever the others are (``goal_part`` is that input; -1 for one state).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import numpy as np
 
 from lab.learn import cq
 from lab.learn.cq import Batch, Contribution
+from lab.learn.spaces import component
 
 EPS = 1e-9
 
@@ -127,9 +133,11 @@ class ModuleEvent:
 class Layer:
     """The learning modules of one layer and their goal states."""
 
-    def __init__(self, index: int, state_keys: np.ndarray, action_keys: np.ndarray, params: LayerParams):
+    def __init__(self, index: int, state_keys: np.ndarray, action_keys: np.ndarray, params: LayerParams,
+                 n_parts: int = 1, bottom: bool | None = None):
         self.index = index
         self.p = params
+        self.n_parts = n_parts  # inputs whose module ids make up a state key (multiplicative: > 1)
         self.state_keys = np.asarray(state_keys, dtype=np.int64).copy()
         self.action_keys = np.asarray(action_keys, dtype=np.int64).copy()
         S, A = len(self.state_keys), len(self.action_keys)
@@ -137,10 +145,12 @@ class Layer:
         self.V = np.zeros((0, S))  # cache of max_j Q_ij (eq. 4.3 at the representative states)
         self.goal_keys = np.zeros(0, dtype=np.int64)
         self.goals = np.zeros(0, dtype=np.int64)  # goal state indices (derived from goal_keys)
+        self.goal_part = np.zeros(0, dtype=np.int64)  # -1: the goal is one state; c: a marginal on input c
         self.ids = np.zeros(0, dtype=np.int64)
         self.fixed = np.zeros(0, dtype=bool)  # task modules (5.5.1): never moved or deleted by 4.2.4
         self.next_id = 0
-        self.buffer = Replay(params.replay, params.replay_width, 1 if index else 4)
+        self.bottom = index == 0 if bottom is None else bottom  # actions are wheel torques (else lower modules)
+        self.buffer = Replay(params.replay, params.replay_width, 4 if self.bottom else 1)
         self.visits = np.zeros(S, dtype=np.int64)  # how often each state was the nearest one of a situation
         self.n_updates = 0
 
@@ -178,9 +188,28 @@ class Layer:
         return int(hit[0]) if hit.size else None
 
     # -- learning ---------------------------------------------------------------------------------------
+    def at_goal(self, idx: np.ndarray) -> np.ndarray:
+        """(M, k): whether representative state idx[j] is (in) module m's goal."""
+        idx = np.asarray(idx)
+        hit = self.goals[:, None] == idx[None, :]
+        marginal = self.goal_part >= 0
+        if marginal.any():
+            comps = self._components()
+            hit[marginal] = comps[self.goal_part[marginal]][:, idx] == self.goal_keys[marginal][:, None]
+        return hit
+
+    def _components(self) -> np.ndarray:
+        """(n_parts, S): the lower module id of each input in each state key (cached per key array)."""
+        cache = getattr(self, "_comp_cache", None)
+        if cache is None or cache[0] is not self.state_keys:
+            comps = np.stack([component(self.state_keys, c, self.n_parts) for c in range(self.n_parts)]) \
+                if self.n_states else np.zeros((self.n_parts, 0), np.int64)
+            self._comp_cache = cache = (self.state_keys, comps)
+        return cache[1]
+
     def rewards(self, s_next: Contribution) -> np.ndarray:
         """Each module's reward: 1 if its goal is the next situation's nearest representative state -> (M,)."""
-        return (self.goals == s_next.idx[np.argmax(s_next.w)]).astype(float)
+        return self.at_goal(s_next.idx[np.argmax(s_next.w)][None])[:, 0].astype(float)
 
     def learn(self, s: Contribution, a: Contribution, s_next: Contribution, remember: bool = True) -> None:
         """Every module learns from one transition (eq. 4.4), vectorised over modules."""
@@ -208,13 +237,13 @@ class Layer:
         if s is None or self.n_modules == 0:
             return np.zeros(self.n_modules)
         g = np.clip(cq.max_q(self.Q, s), 0.0, 1.0)
-        g[self.goals == s.idx[np.argmax(s.w)]] = 1.0
+        g[self.at_goal(s.idx[np.argmax(s.w)][None])[:, 0]] = 1.0
         return g
 
     def state_activations(self, idx: np.ndarray) -> np.ndarray:
         """Goal state activations at representative states -> (M, len(idx))."""
         g = np.clip(self.V[:, idx], 0.0, 1.0)
-        g[self.goals[:, None] == idx[None, :]] = 1.0
+        g[self.at_goal(idx)] = 1.0
         return g
 
     def policy(self, m: int, s: Contribution) -> np.ndarray:
@@ -225,7 +254,7 @@ class Layer:
         action *at* the goal state says how to come back after leaving it, not how to arrive. Mixed in while
         approaching, it stalls the robot where the goal's weight balances the others' (we measured robots
         parked on the boundary of the target's cell, a forward and a reverse action cancelling)."""
-        keep = s.idx != self.goals[m]
+        keep = ~self.at_goal(s.idx)[m]
         if keep.any() and not keep.all():
             s = Contribution(s.idx[keep], s.w[keep] / s.w[keep].sum())
         return cq.optimal_action(self.Q[m:m + 1], s)[0]
@@ -273,7 +302,7 @@ class Layer:
         w_nb = s.w[big]
         M = self.n_modules
         if M:
-            hit = self.goals[:, None] == nb[None, :]  # (M, k): module m's goal is neighbour k
+            hit = self.at_goal(nb)  # (M, k): module m's goal is neighbour k
             query = None
             if hit.any():
                 score = (hit * w_nb).max(axis=1)  # the contribution at each module's goal
@@ -303,20 +332,25 @@ class Layer:
             return self.move(query, int(nb[lowest]))
         return None
 
-    def add(self, goal: int, fixed: bool = False) -> ModuleEvent:
+    def add(self, goal: int, fixed: bool = False, part: int = -1, lower: int | None = None) -> ModuleEvent:
         """A new module with its goal at representative state index `goal` (trained on the replay); a
-        ``fixed`` one is a task module (see :meth:`assign`)."""
+        ``fixed`` one is a task module (see :meth:`assign`). With ``part`` >= 0 the goal is the marginal of
+        lower module ``lower`` of input ``part`` (``goal`` is then ignored; see :meth:`assign_marginal`)."""
         S, A = self.n_states, self.n_actions
         self.Q = np.concatenate([self.Q, np.zeros((1, S, A))])
         self.V = np.concatenate([self.V, np.zeros((1, S))])
-        self.goal_keys = np.append(self.goal_keys, self.state_keys[goal])
-        self.goals = np.append(self.goals, goal)
+        key = int(self.state_keys[goal]) if part < 0 else int(lower)
+        self.goal_keys = np.append(self.goal_keys, key)
+        self.goal_part = np.append(self.goal_part, part)
+        self.goals = np.append(self.goals, goal if part < 0 else 0)
         mid = self.next_id
         self.ids = np.append(self.ids, mid)
         self.fixed = np.append(self.fixed, fixed)
         self.next_id += 1
+        if part >= 0:
+            self._reindex_goals()
         self.replay_module(self.n_modules - 1)
-        return ModuleEvent("added", self.index, mid, int(self.state_keys[goal]))
+        return ModuleEvent("added", self.index, mid, key)
 
     def move(self, m: int, goal: int) -> ModuleEvent:
         """Move module m's goal to representative state index `goal` (retrained on the replay if
@@ -334,6 +368,7 @@ class Layer:
         self.Q = np.delete(self.Q, m, axis=0)
         self.V = np.delete(self.V, m, axis=0)
         self.goal_keys = np.delete(self.goal_keys, m)
+        self.goal_part = np.delete(self.goal_part, m)
         self.goals = np.delete(self.goals, m)
         self.ids = np.delete(self.ids, m)
         self.fixed = np.delete(self.fixed, m)
@@ -345,11 +380,22 @@ class Layer:
         with that goal becomes the task module, else one is added (trained on the replay). A task module
         learns like every other module, but the self-distribution (4.2.4) never moves or deletes it.
         Returns its id and the event of adding it (None if it existed)."""
-        hit = np.flatnonzero(self.goals == goal)
+        hit = np.flatnonzero((self.goals == goal) & (self.goal_part < 0))
         if hit.size:
             self.fixed[hit[0]] = True
             return int(self.ids[hit[0]]), None
         ev = self.add(goal, fixed=True)
+        return ev.module, ev
+
+    def assign_marginal(self, part: int, lower: int) -> tuple[int, ModuleEvent | None]:
+        """A task module whose goal is every state of a multiplicative layer in which input ``part`` is at
+        lower module ``lower`` (5.5.1: "reach the ball" above the ball and the goal layers, whatever the goal
+        situation is). Returns its id and the event of adding it (None if it existed)."""
+        hit = np.flatnonzero((self.goal_part == part) & (self.goal_keys == lower))
+        if hit.size:
+            self.fixed[hit[0]] = True
+            return int(self.ids[hit[0]]), None
+        ev = self.add(0, fixed=True, part=part, lower=lower)
         return ev.module, ev
 
     def release(self) -> None:
@@ -376,7 +422,7 @@ class Layer:
                 batch = Batch.make(s_i[ok], s_w[ok], a_i[ok], a_w[ok], n_i[ok], n_w[ok], self.n_states,
                                    self.n_actions)
                 nearest = n_i[ok][np.arange(int(ok.sum())), np.argmax(n_w[ok], axis=1)]
-                reward = (nearest == self.goals[m]).astype(float)
+                reward = self.at_goal(nearest)[m].astype(float)
                 Qm = self.Q[m]
                 for _ in range(self.p.replay_sweeps):
                     if cq.batch_update(Qm, batch, reward, self.p.replay_alpha, self.p.gamma, reward,
@@ -393,53 +439,87 @@ class Layer:
         tot = w.sum(axis=1, keepdims=True)
         return np.where(ok, pos, 0), np.divide(w, tot, out=np.zeros_like(w), where=tot > 0)
 
-    # -- the lower layer changed (higher layers only, 4.2.3) --------------------------------------------------
-    def insert_key(self, key: int) -> None:
-        """A new lower module: a new representative state and action (appended; its key is the largest)."""
-        M, S, A = self.Q.shape
-        self.Q = np.concatenate([self.Q, np.zeros((M, 1, A))], axis=1)
-        self.Q = np.concatenate([self.Q, np.zeros((M, S + 1, 1))], axis=2)
-        self.state_keys = np.append(self.state_keys, key)
-        self.action_keys = np.append(self.action_keys, key)
-        self.visits = np.append(self.visits, 0)
+    # -- the lower layer changed (higher layers only, 4.2.3, 5.3) ---------------------------------------------
+    def _reindex_goals(self) -> None:
+        """Goal state indices from the goal keys (a marginal goal: its first state, 0 if it has none)."""
+        exact = self.goal_part < 0
+        self.goals = np.searchsorted(self.state_keys, self.goal_keys).astype(np.int64)
+        for m in np.flatnonzero(~exact):
+            hit = np.flatnonzero(component(self.state_keys, int(self.goal_part[m]), self.n_parts)
+                                 == self.goal_keys[m])
+            self.goals[m] = hit[0] if hit.size else 0
+
+    def insert_keys(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """New lower modules: new representative states and actions, each where its key sorts."""
+        states = np.setdiff1d(np.asarray(states, np.int64), self.state_keys)
+        actions = np.setdiff1d(np.asarray(actions, np.int64), self.action_keys)
+        if states.size:
+            pos = np.searchsorted(self.state_keys, states)
+            self.Q = np.insert(self.Q, pos, 0.0, axis=1)
+            self.state_keys = np.insert(self.state_keys, pos, states)
+            self.visits = np.insert(self.visits, pos, 0)
+        if actions.size:
+            pos = np.searchsorted(self.action_keys, actions)
+            self.Q = np.insert(self.Q, pos, 0.0, axis=2)
+            self.action_keys = np.insert(self.action_keys, pos, actions)
+        self._reindex_goals()
         self.refresh()
 
-    def forget_key(self, key: int) -> None:
-        """A lower module moved its goal: what this layer knew about it (as a state and as an action) is void."""
-        si = np.flatnonzero(self.state_keys == key)
-        ai = np.flatnonzero(self.action_keys == key)
+    def insert_key(self, key: int) -> None:
+        """A new lower module under a single-input layer: a new representative state and action."""
+        self.insert_keys(np.array([key]), np.array([key]))
+
+    def forget_keys(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """A lower module moved its goal: what this layer knew about it (as states, as an action) is void."""
+        si = np.flatnonzero(np.isin(self.state_keys, states))
+        ai = np.flatnonzero(np.isin(self.action_keys, actions))
         self.Q[:, si, :] = 0.0
         self.Q[:, :, ai] = 0.0
         self.refresh()
 
-    def remove_key(self, key: int) -> list[ModuleEvent]:
-        """A lower module was deleted: drop its state and action; modules whose goal it was are deleted."""
-        events = [self.delete(m) for m in np.flatnonzero(self.goal_keys == key)[::-1]]
-        si = np.flatnonzero(self.state_keys == key)
-        ai = np.flatnonzero(self.action_keys == key)
+    def forget_key(self, key: int) -> None:
+        self.forget_keys(np.array([key]), np.array([key]))
+
+    def remove_keys(self, states: np.ndarray, actions: np.ndarray,
+                    lower: tuple[int, int] | None = None) -> list[ModuleEvent]:
+        """A lower module was deleted: drop its states and action; modules whose goal was one of those states
+        (or the marginal of that lower module, ``lower`` = (input, id)) are deleted."""
+        gone = (self.goal_part < 0) & np.isin(self.goal_keys, states)
+        if lower is not None:
+            gone |= (self.goal_part == lower[0]) & (self.goal_keys == lower[1])
+        events = [self.delete(m) for m in np.flatnonzero(gone)[::-1]]
+        si = np.flatnonzero(np.isin(self.state_keys, states))
+        ai = np.flatnonzero(np.isin(self.action_keys, actions))
         self.Q = np.delete(np.delete(self.Q, si, axis=1), ai, axis=2)
         self.state_keys = np.delete(self.state_keys, si)
         self.action_keys = np.delete(self.action_keys, ai)
         self.visits = np.delete(self.visits, si)
-        self.goals = np.searchsorted(self.state_keys, self.goal_keys).astype(np.int64)
+        self._reindex_goals()
         self.refresh()
         return events
+
+    def remove_key(self, key: int) -> list[ModuleEvent]:
+        """A lower module under a single-input layer was deleted (see :meth:`remove_keys`)."""
+        return self.remove_keys(np.array([key]), np.array([key]))
 
     # -- save / restore -----------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
         return {"index": self.index, "state_keys": self.state_keys.copy(), "action_keys": self.action_keys.copy(),
                 "Q": self.Q.copy(), "goal_keys": self.goal_keys.copy(), "ids": self.ids.copy(),
+                "goal_part": self.goal_part.copy(), "n_parts": self.n_parts, "bottom": self.bottom,
                 "fixed": self.fixed.copy(),
                 "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state(),
                 "visits": self.visits.copy()}
 
     @classmethod
     def from_state(cls, st: dict[str, Any], params: LayerParams) -> Layer:
-        layer = cls(st["index"], st["state_keys"], st["action_keys"], params)
+        layer = cls(st["index"], st["state_keys"], st["action_keys"], params, int(st.get("n_parts", 1)),
+                    st.get("bottom"))
         layer.Q = np.array(st["Q"], dtype=float).reshape(len(st["ids"]), len(st["state_keys"]),
                                                           len(st["action_keys"]))
         layer.goal_keys = np.array(st["goal_keys"], dtype=np.int64)
-        layer.goals = np.searchsorted(layer.state_keys, layer.goal_keys).astype(np.int64)
+        layer.goal_part = np.array(st.get("goal_part", -np.ones(len(layer.goal_keys))), dtype=np.int64)
+        layer._reindex_goals()
         layer.ids = np.array(st["ids"], dtype=np.int64)
         layer.fixed = np.array(st.get("fixed", np.zeros(len(layer.ids))), dtype=bool)
         layer.refresh()

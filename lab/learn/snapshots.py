@@ -127,3 +127,18 @@ class HierarchySnapshot:
     target: dict[str, tuple[float, float]] | None  # target situation per "camera/obj", None if none
     strategy: tuple[Escalation, ...]  # the current decision chain, bottom first
     events: tuple[str, ...]  # recent: module added / moved / deleted, layer added, escalation
+
+
+@dataclass(frozen=True)
+class Ch5Snapshot(HierarchySnapshot):
+    """The layer graph of chapter 5 (5.2-5.5) at one moment: the hierarchy's layers (``layers``, with their
+    ``inputs``), how each composes its inputs, the chain of command, and the policy-following rates."""
+
+    compose: tuple[str, ...]  # per layer: "bottom", "single", "multiplicative" or "complementary"
+    chain: tuple[int, ...]  # the chain of command: layer indices from the one in control down to a bottom
+    task: str | None  # the task pursued now ("ball", "goal", "shoot", "target")
+    driver: str  # the learner whose policy drives the robot ("hierarchy" or "monolithic")
+    following: dict[str, float]  # learner -> share of the last window's steps that followed its policy
+    learned_now: dict[str, bool]  # learner -> its policy chose this step's action (else the initial controller)
+    trips: int  # targets reached so far (navigation: half round trips; shooting: goals)
+    monolithic: dict[str, float]  # the monolithic learner: goal state activation of each task's module now

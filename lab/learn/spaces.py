@@ -15,8 +15,11 @@
     both see the goal, a representative state is then half a situation; the values at single
     representative states stay small and g = V / V(goal) saturates, which is why 4.3 does not use it.
 * :func:`activation_pattern` -- a higher layer's state (4.2.3): the normalised pattern of the goal state
-  activations of the lower layer's modules. :func:`complementary` and :func:`multiplicative` combine the
-  patterns of several lower layers (5.3.2, 5.3.1) for chapter 5.
+  activations of the lower layer's modules.
+* :func:`complementary` and :func:`multiplicative` -- a higher layer's state built on several lower layers
+  (5.3.2: n + m representative states; 5.3.1: n x m), and :func:`compose` -- the same in sparse form, by
+  *keys* (see :func:`state_keys`), as the layer graph uses it. Either way its representative actions are the
+  behavior activations of every lower module (n + m).
 """
 
 from __future__ import annotations
@@ -148,14 +151,105 @@ def activation_pattern(g: np.ndarray, floor: float = 0.0) -> Contribution | None
     return Contribution(idx, w / w.sum())
 
 
-def complementary(patterns: Sequence[np.ndarray]) -> np.ndarray:
-    """5.3.2: several lower layers' activations side by side (n + m states), as one pattern (to normalise)."""
-    return np.concatenate([np.asarray(p, float) for p in patterns])
+COMPOSITIONS = ("single", "multiplicative", "complementary")
+STRIDE = 1 << 16  # key arithmetic: at most 65,536 module ids per lower layer
 
 
-def multiplicative(patterns: Sequence[np.ndarray]) -> np.ndarray:
-    """5.3.1: the direct product of several lower layers' activations (n x m states, row-major)."""
+def _pattern(g: np.ndarray, floor: float) -> np.ndarray:
+    """A lower layer's activations with those below ``floor`` times the strongest set to 0 (dense)."""
+    g = np.asarray(g, float)
+    top = g.max() if g.size else 0.0
+    if top <= 1e-12:
+        return np.zeros_like(g)
+    return np.where(g >= max(floor * top, 1e-12), g, 0.0)
+
+
+def complementary(patterns: Sequence[np.ndarray], floor: float = 0.0) -> np.ndarray | None:
+    """5.3.2: the state vector on n + m representative states -- the lower layers' goal state activations
+    side by side, normalised as *one* pattern (sum 1), so that a layer with no active module leaves the
+    situation to the others ("extrapolate the information from the other lower layer"). ``floor`` as in
+    :func:`activation_pattern`, relative to the strongest activation of all. None if no lower module is
+    active."""
+    g = _pattern(np.concatenate([np.asarray(p, float) for p in patterns]), floor)
+    tot = g.sum()
+    return None if tot <= 0 else g / tot
+
+
+def multiplicative(patterns: Sequence[np.ndarray], floor: float = 0.0) -> np.ndarray | None:
+    """5.3.1: the state vector on n x m representative states (row-major: the first layer's module slowest)
+    -- the direct product of the lower layers' activation patterns, each normalised on its own, so the
+    product sums to one. None if some lower layer has no active module (the product is then empty)."""
     out = np.ones(1)
     for p in patterns:
-        out = np.multiply.outer(out, np.asarray(p, float)).ravel()
+        q = _pattern(p, floor)
+        tot = q.sum()
+        if tot <= 0:
+            return None
+        out = np.multiply.outer(out, q / tot).ravel()
     return out
+
+
+def state_keys(compose: str, ids: Sequence[np.ndarray]) -> np.ndarray:
+    """The representative states of a higher layer as sorted int64 keys, from the lower layers' module ids:
+    single -- the lower module's id (4.2.3); complementary -- ``input * STRIDE + id`` (n + m);
+    multiplicative -- ``id_0 * STRIDE + id_1`` (mixed radix for more inputs; n x m, row-major)."""
+    ids = [np.asarray(i, np.int64) for i in ids]
+    if compose == "single":
+        return ids[0].copy()
+    if compose == "complementary":
+        return action_keys(compose, ids)
+    out = np.zeros(1, np.int64)
+    for i in ids:
+        out = (out[:, None] * STRIDE + i[None, :]).ravel()
+    return out
+
+
+def action_keys(compose: str, ids: Sequence[np.ndarray]) -> np.ndarray:
+    """The representative actions of a higher layer: the behavior activation of each lower module (n + m),
+    as sorted keys -- the id for a single input, else ``input * STRIDE + id``."""
+    ids = [np.asarray(i, np.int64) for i in ids]
+    if compose == "single":
+        return ids[0].copy()
+    return np.concatenate([k * STRIDE + i for k, i in enumerate(ids)]) if ids else np.zeros(0, np.int64)
+
+
+def action_key(compose: str, part: int, module_id: int) -> int:
+    """The key of lower module ``module_id`` of input ``part`` among a layer's actions."""
+    return int(module_id) if compose == "single" else part * STRIDE + int(module_id)
+
+
+def split_action(compose: str, key: int) -> tuple[int, int]:
+    """(input, lower module id) of an action key."""
+    return (0, int(key)) if compose == "single" else (int(key) // STRIDE, int(key) % STRIDE)
+
+
+def component(keys: np.ndarray, part: int, n_parts: int) -> np.ndarray:
+    """The lower module id of input ``part`` in multiplicative state keys of ``n_parts`` inputs."""
+    return (np.asarray(keys, np.int64) // STRIDE ** (n_parts - 1 - part)) % STRIDE
+
+
+def compose(kind: str, gs: Sequence[np.ndarray], ids: Sequence[np.ndarray],
+            floor: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A higher layer's state in sparse form: (keys, weights) of its representative states, from the lower
+    layers' goal state activations ``gs`` and module ids (see :func:`state_keys`); None if there is none.
+    single: :func:`activation_pattern`; complementary / multiplicative: the nonzero entries of
+    :func:`complementary` / :func:`multiplicative`, computed on the few active lower modules only."""
+    if kind == "single":
+        p = activation_pattern(np.asarray(gs[0], float), floor) if len(gs[0]) else None
+        return None if p is None else (np.asarray(ids[0], np.int64)[p.idx], p.w)
+    if kind == "complementary":
+        g = _pattern(np.concatenate([np.asarray(x, float) for x in gs]), floor)
+        keys = action_keys(kind, ids)
+        nz = np.flatnonzero(g)
+        if nz.size == 0:
+            return None
+        return keys[nz], g[nz] / g[nz].sum()
+    keys, w = np.zeros(1, np.int64), np.ones(1)
+    for g, i in zip(gs, ids, strict=True):
+        q = _pattern(g, floor)
+        nz = np.flatnonzero(q)
+        if nz.size == 0:
+            return None
+        keys = (keys[:, None] * STRIDE + np.asarray(i, np.int64)[nz][None, :]).ravel()
+        w = (w[:, None] * (q[nz] / q[nz].sum())[None, :]).ravel()
+    return keys, w
