@@ -56,6 +56,13 @@ def learner_values(snapshot: Any) -> dict[str, float | np.ndarray]:
             out[f"{key}/goal_activation"] = np.asarray(layer.goal_activation, float)
             out[f"{key}/behavior_activation"] = np.asarray(layer.behavior_activation, float)
             out[f"{key}/active"] = float(layer.active) if layer.active is not None else math.nan
+        for name, rate in getattr(snapshot, "following", {}).items():  # ch. 5 (Ch5Snapshot)
+            out[f"following/{name}"] = float(rate)
+            out[f"learned_now/{name}"] = float(snapshot.learned_now.get(name, False))
+        if hasattr(snapshot, "chain"):
+            out["chain"] = np.asarray(snapshot.chain, float)  # layers of the chain of command, top first
+            out["chain_length"] = float(len(snapshot.chain))
+            out["targets_reached"] = float(snapshot.trips)
     elif isinstance(snapshot, Mapping):
         for k, v in snapshot.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool):

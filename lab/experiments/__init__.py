@@ -21,6 +21,7 @@ KINDS: dict[str, str] = {
     "approach": "lab.experiments.approach",
     "ch3": "lab.experiments.ch3",
     "ch4": "lab.experiments.ch4",
+    "ch5-navigate": "lab.experiments.ch5",
 }
 
 

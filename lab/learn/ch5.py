@@ -229,7 +229,7 @@ class HierarchyLearner:
         self.n_actions = len(torque_grid(cfg.torque_grid))
         params = replace(cfg.hierarchy_params(), stack=cfg.stack, active_floor=cfg.active_floor)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
-        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True)
         self.tasks: list[Ch5Task] = []
         self.task: str | None = None
         self.decision = None
@@ -310,6 +310,8 @@ class MonolithicLearner:
         self.g = np.zeros(0)
         self.task: str | None = None
         self.steps = 0
+        self._watch: tuple[float, int] | None = None  # (best g, steps since) of its task module in control
+        self._unable: int | None = None  # the nearest state where it was found unable (the stall rule)
         for t in tasks:
             self.add_task(t)
 
@@ -345,6 +347,7 @@ class MonolithicLearner:
     def begin(self) -> None:
         self.prev = None
         self.seg = None
+        self._watch = self._unable = None
 
     def observe(self, obs: Mapping[str, Centroid], a0: Contribution | None, learn: bool = True) -> list:
         s0 = self.situation(obs)
@@ -370,13 +373,31 @@ class MonolithicLearner:
         return []
 
     def decide(self, task: str) -> tuple[np.ndarray | None, bool]:
-        """The task's module: its greedy action (eq. 4.2) where its goal state activation exceeds the
-        threshold."""
-        self.task = task
+        """The task's module: its greedy action (eq. 4.2) where its goal state activation reaches the
+        threshold -- and, as for the layers' bottom modules (``stall_steps``), not where it has made no
+        progress (its g has not risen by 0.01) for ``stall_steps`` steps of its own control: then it is unable
+        until the situation's nearest representative state changes."""
+        if task != self.task:
+            self.task = task
+            self._watch = None
         m = self.layer.module_index(self.task_module[task])
         if m is None or self.state is None:
             return None, False
-        able = float(self.g[m]) >= self.cfg.handle_threshold
+        here = nearest_state(self.state)
+        g = float(self.g[m])
+        if self._unable is not None and self._unable != here:
+            self._unable = None
+        able = g >= self.cfg.handle_threshold and self._unable is None
+        if able and self.cfg.stall_steps > 0:
+            w = self._watch
+            if w is None or g > w[0] + 0.01:
+                self._watch = (g, 0)
+            elif w[1] + 1 >= self.cfg.stall_steps:
+                self._unable, self._watch, able = here, None, False
+            else:
+                self._watch = (w[0], w[1] + 1)
+        elif not able:
+            self._watch = None
         return self.layer.policy(m, self.state), able
 
     def save(self) -> dict[str, Any]:

@@ -119,8 +119,10 @@ class TaskStrategy:
     :meth:`_watch_progress`) marks a bottom module that makes no progress as unable.
     """
 
-    def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False):
+    def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
+                 strict: bool = False):
         self.threshold = threshold
+        self.strict = strict  # a chain of command that ends at an unable module does not handle the situation
         self.commit = commit  # a higher module in control keeps it while the action it commanded runs
         self.stall = stall  # steps without progress after which the active bottom module is unable (0: never)
         self.progress = progress  # the rise of its goal state activation that counts as progress
@@ -345,6 +347,8 @@ class TaskStrategy:
                 jm = h.layers[lower_k].module_index(mid)
                 if jm is None:
                     break
+                if self.strict and unable[j]:  # only an unable lower module is left to command
+                    able = False
                 active[lower_k] = jm
                 command.append(lower_k)
                 k, m = lower_k, jm
@@ -366,7 +370,7 @@ class TaskStrategy:
         robot of seed 3 (start 0) turned to and fro for 600 steps behind the goal: at the rear-left state
         the layer-1 task module (g 0.36) commanded a module that turns right; directly behind its g was
         0.23, the search escalated to the top, whose chain commanded a module that turns left."""
-        if not self.commit or self._hold is None:
+        if not self.commit or self._hold is None or (self.strict and not self._hold_able):
             return None
         k, mid = self._hold
         if k >= len(h.layers) or h.is_bottom(k) or k >= len(h.clocks):

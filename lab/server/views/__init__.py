@@ -13,8 +13,9 @@ from typing import Any, Protocol
 
 import viser
 
-from lab.learn.snapshots import Ch3Snapshot, HierarchySnapshot
+from lab.learn.snapshots import Ch3Snapshot, Ch5Snapshot, HierarchySnapshot
 from lab.server.views.ch3 import Ch3View
+from lab.server.views.ch5 import Ch5View
 from lab.server.views.generic import GenericView
 from lab.server.views.hierarchy import HierarchyView
 
@@ -32,6 +33,7 @@ class LearnerView(Protocol):
 VIEWS: MappingProxyType[type, type] = MappingProxyType({
     Ch3Snapshot: Ch3View,
     HierarchySnapshot: HierarchyView,
+    Ch5Snapshot: Ch5View,
 })
 
 

@@ -1,0 +1,131 @@
+"""Chapter 5's learners: the policy-following rate (5.5.2), the monolithic learner on the product space
+(5.5.1), the initial controller, and the agent (handover rule, determinism, save / restore)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lab.config import load_scenario
+from lab.learn.ch5 import (
+    Ch5Config,
+    Ch5Task,
+    Following,
+    InitialConfig,
+    MonolithicLearner,
+    following_rates,
+    initial_action,
+    steps_to,
+)
+from lab.learn.cq import Contribution
+from lab.learn.spaces import ImageSpace
+from lab.sense.features import Centroid
+from lab.world.actions import torque_grid
+
+
+def test_following_rate_on_a_hand_made_sequence():
+    """The share of the last `window` steps that followed the learned policy; steps before the first count
+    as the initial controller's."""
+    seq = [0, 0, 1, 1, 1, 0, 1, 1, 1, 1]
+    r = following_rates(seq, window=4)
+    np.testing.assert_allclose(r, [0, 0, 0.25, 0.5, 0.75, 0.75, 0.75, 0.75, 0.75, 1.0])
+    assert steps_to(r, 0.75) == 5 and steps_to(r, 1.0) == 10 and steps_to(r, 0.9) == 10
+    assert steps_to(following_rates([0, 1, 0, 1], 4), 0.9) is None
+    f = Following(4)
+    assert [f.add(bool(x)) for x in seq] == pytest.approx(r.tolist())
+
+
+def test_the_initial_controller_turns_to_the_object_then_drives_forward():
+    tg = torque_grid(3)
+    cfg = InitialConfig(centred=0.12, too_close=0.1)
+    np.testing.assert_array_equal(initial_action(Centroid(True, 0.9, 0.5, 0), cfg, tg), [1, -1])  # turn right
+    np.testing.assert_array_equal(initial_action(Centroid(True, 0.2, 0.5, 0), cfg, tg), [-1, 1])
+    np.testing.assert_array_equal(initial_action(Centroid(True, 0.55, 0.5, 0), cfg, tg), [1, 1])  # centred
+    np.testing.assert_array_equal(initial_action(Centroid(False, math.nan, math.nan, -1), cfg, tg), [-1, 1])
+    np.testing.assert_array_equal(initial_action(Centroid(True, 0.5, 0.5, 0), cfg, tg, target_y=0.3), [-1, -1])
+    np.testing.assert_array_equal(initial_action(Centroid(True, 0.5, 0.35, 0), cfg, tg, target_y=0.3), [1, 1])
+
+
+SPACES = [ImageSpace("perspective", "ball", lost_states=True), ImageSpace("perspective", "goal", lost_states=True)]
+
+
+def seen(x: float, y: float) -> Centroid:
+    return Centroid(True, x, y, 0)
+
+
+def test_the_monolithic_learner_lives_on_the_product_of_the_bottom_spaces():
+    ball_t = Ch5Task("ball", {"perspective/ball": seen(0.5, 0.875)})
+    shoot = Ch5Task("shoot", {"perspective/ball": seen(0.5, 0.875), "perspective/goal": seen(0.5, 0.25)})
+    mono = MonolithicLearner(Ch5Config(), SPACES, [ball_t, shoot])
+    L = mono.layer
+    assert (L.n_states, L.n_actions, L.n_modules) == (83 * 83, 9, 2)
+    # the situation is the outer product of the two image spaces' contribution vectors
+    obs = {"perspective/ball": seen(0.5625, 0.875), "perspective/goal": Centroid(False, math.nan, math.nan, 1)}
+    s = mono.situation(obs)
+    b = SPACES[0].contribution(obs["perspective/ball"])
+    assert s.w.sum() == pytest.approx(1.0)
+    np.testing.assert_array_equal(np.sort(s.idx), np.sort(b.idx * 83 + 82))  # goal lost into the right: 82
+    # "reach the ball" has the marginal goal: the ball's target cell whatever the goal does (83 states);
+    # shooting, the one state of both targets
+    ball_cell, goal_cell = 7 * 9 + 4, 2 * 9 + 4
+    mb, ms = (L.module_index(mono.task_module[n]) for n in ("ball", "shoot"))
+    hit = L.at_goal(np.arange(L.n_states))
+    assert hit[mb].sum() == 83 and (np.flatnonzero(hit[mb]) // 83 == ball_cell).all()
+    assert np.flatnonzero(hit[ms]).tolist() == [ball_cell * 83 + goal_cell]
+
+
+def test_the_monolithic_learner_learns_to_reach_on_the_product_space():
+    """A ball moving down the image column 4 with the forward action, the goal lost: the reach-the-ball
+    module's value rises along the way, only on the product states that were experienced."""
+    mono = MonolithicLearner(Ch5Config(alpha=0.5, gamma=0.9), SPACES,
+                             [Ch5Task("ball", {"perspective/ball": seen(0.5, 0.875)})])
+    fwd = Contribution.one(8)  # (1, 1) on the 3 x 3 torque grid
+    lost = Centroid(False, math.nan, math.nan, -1)
+    for _ in range(30):
+        mono.begin()
+        for row in range(1, 8):
+            mono.observe({"perspective/ball": seen(0.5, row / 8), "perspective/goal": lost}, fwd)
+    m = mono.layer.module_index(mono.task_module["ball"])
+    v = [mono.layer.V[m, (r * 9 + 4) * 83 + 81] for r in range(1, 7)]
+    assert all(a < b for a, b in zip(v, v[1:], strict=False)) and v[0] > 0.3
+    assert mono.layer.V[m, (1 * 9 + 4) * 83 + 82] == 0.0  # the same ball cell, the goal lost right: never seen
+    mono.observe({"perspective/ball": seen(0.5, 3 / 8), "perspective/goal": lost}, None, learn=False)
+    action, able = mono.decide("ball")
+    assert able and int(np.argmax(action)) == 8
+    mono.observe({"perspective/ball": seen(0.5, 3 / 8), "perspective/goal": Centroid(False, math.nan, math.nan, 1)},
+                 None, learn=False)
+    assert mono.decide("ball")[1] is False  # a product state it has not experienced: it cannot handle it
+
+
+def test_the_agent_hands_over_by_the_rule_and_is_deterministic():
+    from lab.experiments import ch5
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-navigate", ["learner.gamma=0.9", "learner.alpha=0.5"])
+    tasks = ch5.tasks_of(sc)
+
+    def run(n: int, drive: str):
+        sim = Simulation(sc)
+        (rng,) = seeded(sim.seed + 1, 1)
+        agent = ch5.make_agent(sc, rng, drive=drive, shadow=True, tasks=tasks)
+        step = sim.reset()
+        agent.begin_trial(step)
+        out = []
+        for _ in range(n):
+            step = sim.step(agent.act(step))
+            out.append((tuple(agent.last_torques), agent.learned_now["hierarchy"], agent.learned_now["monolithic"]))
+        return agent, out, sim
+
+    a1, o1, _ = run(400, "hierarchy")
+    a2, o2, _ = run(400, "hierarchy")
+    assert o1 == o2  # the same seed, the same run
+    state = a1.save()
+    a3, _, _ = run(1, "hierarchy")
+    a3.restore(state)
+    for x, y in zip(a1.hierarchy.graph.layers, a3.hierarchy.graph.layers, strict=True):
+        np.testing.assert_array_equal(x.Q, y.Q)
+    # until a learner can handle a situation the initial controller drives: representative actions only
+    tg = {tuple(t) for t in torque_grid(3)}
+    assert all(t in tg for t, h, _ in o1 if not h)
