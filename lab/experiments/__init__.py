@@ -22,6 +22,7 @@ KINDS: dict[str, str] = {
     "ch3": "lab.experiments.ch3",
     "ch4": "lab.experiments.ch4",
     "ch5-navigate": "lab.experiments.ch5",
+    "ch5-shoot": "lab.experiments.ch5_shoot",
 }
 
 

@@ -325,7 +325,10 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
 
 
 def aggregate_learners(summaries: list[dict], ctx: RunContext, names: tuple[str, ...], fig: str,
-                       title: str) -> dict:
+                       title: str, x: str = "step") -> dict:
+    """Each learner's numbers as means over the seeds (with their s.d. and each seed's value). A seed whose
+    rate never reached 0.9 has ``steps_to_follow_90`` null: the mean is over the seeds that reached it, and
+    ``steps_to_follow_90_censored_mean`` counts the others at their run's length (a lower bound)."""
     import csv
 
     out: dict[str, Any] = {"learners": {}}
@@ -339,8 +342,12 @@ def aggregate_learners(summaries: list[dict], ctx: RunContext, names: tuple[str,
                 entry[key] = float(np.mean(nums)) if nums else None
                 entry[f"{key}_sd"] = float(np.std(nums, ddof=1)) if len(nums) > 1 else None
             entry[f"{key}_seeds"] = xs
-        reached = [x for x in entry.get("steps_to_follow_90_seeds", []) if x is not None]
+        reached = [v for v in entry.get("steps_to_follow_90_seeds", []) if v is not None]
         entry["steps_to_follow_90_reached_by"] = f"{len(reached)} of {len(vals)} seeds"
+        censored = [v.get("steps_to_follow_90") or v.get("steps") or s.get("steps") for v, s in zip(vals, summaries,
+                                                                                                  strict=True)]
+        if all(isinstance(c, (int, float)) for c in censored):
+            entry["steps_to_follow_90_censored_mean"] = float(np.mean(censored))
         out["learners"][n] = entry
     metrics = []
     for s in summaries:
@@ -350,7 +357,7 @@ def aggregate_learners(summaries: list[dict], ctx: RunContext, names: tuple[str,
                 metrics.append(list(csv.DictReader(f)))
     if metrics and metrics[0]:
         n = min(len(m) for m in metrics)
-        steps = np.array([float(r["step"]) for r in metrics[0][:n]])
+        steps = np.array([float(r[x]) for r in metrics[0][:n]])
         plt = pyplot()
         fig_, ax = plt.subplots(figsize=(7, 3.5))
         for name in names:
@@ -363,7 +370,7 @@ def aggregate_learners(summaries: list[dict], ctx: RunContext, names: tuple[str,
             ax.fill_between(steps, np.clip(mu - sd, 0, 1), np.clip(mu + sd, 0, 1), alpha=0.2)
         ax.axhline(0.9, color="0.6", lw=0.8, ls="--")
         ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("step")
+        ax.set_xlabel(x)
         ax.set_ylabel("learned policy following rate")
         ax.set_title(f"{title}: mean of {len(metrics)} seeds (band: 1 s.d.)", fontsize=9)
         ax.legend()
