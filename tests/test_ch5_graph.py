@@ -77,19 +77,20 @@ def chain_values(layer, goals, n):
 
 
 def five_layer_graph() -> LayerGraph:
-    """Bottoms: ball in the perspective image (0), ball in the omni image (1), goal (2), each a chain of 6
-    states with modules at its ends (ids 0: goal state 0, 1: goal state 5); layer 3 complementary on 0 and 1
-    ("ball pers.+omni", Fig. 5.18) with two modules, their goals at the two "ball pers." modules; layer 4
-    multiplicative on 3 and 2 ("ball x goal")."""
+    """Fig. 5.18's first levels. Bottoms: ball in the perspective image (0), ball in the omni image (1), goal in
+    the perspective image (2), each a chain of 6 states with modules at its ends (ids 0: goal state 0, 1: goal
+    state 5); layer 3 "ball p x goal p" multiplicative on 0 and 2; layer 4 "ball p+o" complementary on 0 and 1,
+    with two modules whose goals are the two "ball pers." modules; layer 5 "ball x goal" multiplicative on 4
+    and 2."""
     specs = [LayerSpec("ball pers.", space="perspective/ball"), LayerSpec("ball omni", space="omni/ball"),
-             LayerSpec("goal pers.", space="perspective/goal"), LayerSpec("ball p+o", (0, 1), "complementary"),
-             LayerSpec("ball x goal", (3, 2), "multiplicative")]
+             LayerSpec("goal pers.", space="perspective/goal"), LayerSpec("ball p x goal p", (0, 2), "multiplicative"),
+             LayerSpec("ball p+o", (0, 1), "complementary"), LayerSpec("ball x goal", (4, 2), "multiplicative")]
     g = LayerGraph(specs, [6, 6, 6], 2, P)
     for b in (0, 1, 2):
         chain_values(g.layers[b], (0, 5), 6)
         for m in range(2):
             g._changed(_event(g, b, m))
-    mid = g.layers[3]
+    mid = g.layers[4]
     for key in (0, 1):  # "ball pers." module 0 and module 1 (keys 0 * STRIDE + id)
         g._changed(mid.add(int(np.searchsorted(mid.state_keys, key))))
     return g
@@ -108,67 +109,71 @@ def situate(g: LayerGraph, states: list[int | None]) -> None:
 
 def test_procedure_1_goes_up_the_complementary_layers_first():
     g = five_layer_graph()
-    assert (g.layers[3].n_states, g.layers[3].n_actions) == (4, 4)  # 2 + 2 lower modules
-    assert (g.layers[4].n_states, g.layers[4].n_actions) == (2 * 2, 2 + 2)  # its 2 modules x the goal's 2
+    assert (g.layers[3].n_states, g.layers[3].n_actions) == (2 * 2, 2 + 2)  # ball p x goal p
+    assert (g.layers[4].n_states, g.layers[4].n_actions) == (4, 4)  # ball p+o: 2 + 2 lower modules
+    assert (g.layers[5].n_states, g.layers[5].n_actions) == (2 * 2, 2 + 2)  # its 2 modules x the goal's 2
     s = TaskStrategy(0.3)
     s.targets = {0: Contribution.one(0)}  # a target in one space: the ball in the perspective image
-    assert s.path(g) == [0, 3, 4]  # the bottom, then "ball p+o" (complementary), then "ball x goal"
+    # the bottom, then "ball p+o" (complementary) -- not "ball p x goal p", declared first --, then "ball x goal"
+    assert s.path(g) == [0, 4, 5]
     s.targets = {1: Contribution.one(0)}
-    assert s.path(g) == [1, 3, 4]
+    assert s.path(g) == [1, 4, 5]
     s.targets = {2: Contribution.one(0)}
-    assert s.path(g) == [2, 4]  # no complementary layer holds the goal: on to the multiplicative one
+    assert s.path(g) == [2, 3]  # no complementary layer holds the goal: on to the lowest multiplicative one
     # the target moves up: "ball pers." module 1 is a state of ball p+o, then the marginal in ball x goal
-    t = g.target_above(0, 1, 3)
-    assert t.idx.tolist() == [1] and g.layers[3].state_keys[1] == 1
-    t = g.target_above(3, 1, 4)
+    t = g.target_above(0, 1, 4)
+    assert t.idx.tolist() == [1] and g.layers[4].state_keys[1] == 1
+    t = g.target_above(4, 1, 5)
     assert t.idx.size == 2 and np.allclose(t.w, 0.5)
-    assert {int(k) // STRIDE for k in g.layers[4].state_keys[t.idx]} == {int(g.layers[3].ids[1])}
+    assert {int(k) // STRIDE for k in g.layers[5].state_keys[t.idx]} == {int(g.layers[4].ids[1])}
 
 
 def test_procedure_2_starts_at_the_lowest_layer_holding_all_the_target_spaces():
     g = five_layer_graph()
     s = TaskStrategy(0.3)
     s.targets = {0: Contribution.one(0), 2: Contribution.one(5)}
-    assert s.path(g) == [4]
+    assert s.path(g) == [3]  # the lowest layer holding both: ball p x goal p (level 1), not ball x goal (2)
+    s.targets = {1: Contribution.one(0), 2: Contribution.one(5)}
+    assert s.path(g) == [5]
     s.targets = {0: Contribution.one(0), 1: Contribution.one(0)}
-    assert s.path(g) == [3, 4]
+    assert s.path(g) == [4, 5]
     # step 4: the target state is the state of the lower modules nearest the target: "ball pers." module 1
     # (goal 5) -> ball p+o's module 1 (its goal is that module) and goal module 1 (goal 5)
-    t = g.target_in(4, {0: Contribution.one(5), 2: Contribution.one(5)}, TaskStrategy.nearest)
-    assert t.idx.size == 1 and int(g.layers[4].state_keys[t.idx[0]]) == 1 * STRIDE + 1
-    t = g.target_in(4, {0: Contribution.one(5)}, TaskStrategy.nearest)  # the ball only: the marginal
+    t = g.target_in(5, {0: Contribution.one(5), 2: Contribution.one(5)}, TaskStrategy.nearest)
+    assert t.idx.size == 1 and int(g.layers[5].state_keys[t.idx[0]]) == 1 * STRIDE + 1
+    t = g.target_in(5, {0: Contribution.one(5)}, TaskStrategy.nearest)  # the ball only: the marginal
     assert t.idx.size == 2 and np.allclose(t.w, 0.5)
 
 
 def test_procedure_2_activates_a_multiplicative_module_which_commands_down_one_chain():
     g = five_layer_graph()
-    up = g.layers[4]  # ball x goal: a module whose goal is (ball p+o module 0, goal module 0)
+    up = g.layers[5]  # ball x goal: a module whose goal is (ball p+o module 0, goal module 0)
     up.add(int(np.searchsorted(up.state_keys, 0 * STRIDE + 0)))
     # from (ball p+o module 1, goal module 0) its way is to activate ball p+o's module 0 (action key 0)
     here = int(np.searchsorted(up.state_keys, 1 * STRIDE + 0))
     up.Q[0, here, int(np.searchsorted(up.action_keys, 0))] = 0.8
     up.refresh()
-    mid = g.layers[3]
+    mid = g.layers[4]
     mid.Q[:] = 0.0
     mid.Q[0, 1, 0] = 0.7  # ball p+o module 0 (goal: "ball pers." module 0): from module 1's region, activate it
     mid.refresh()
     s = TaskStrategy(0.3)
-    s.targets = {0: Contribution.one(0), 2: Contribution.one(0)}  # the ball and the goal at once
+    s.targets = {1: Contribution.one(0), 2: Contribution.one(0)}  # the ball (omni) and the goal at once
     situate(g, [5, None, 0])
-    assert int(np.argmax(g.g[3])) == 1 and g.g[4][0] >= 0.3  # ball p+o module 1 dominates; the module can
+    assert int(np.argmax(g.g[4])) == 1 and g.g[5][0] >= 0.3  # ball p+o module 1 dominates; the module can
     d = s.decide(g)
-    assert [(e.layer, e.activated) for e in d.chain] == [(4, True)] and d.able
-    assert d.command == (4, 3, 0)  # ball x goal -> ball p+o -> ball pers.: one chain down to one bottom
-    assert d.active[4] == 0 and d.active[3] == 0 and d.active[0] == 0 and d.active[2] is None
+    assert [(e.layer, e.activated) for e in d.chain] == [(5, True)] and d.able
+    assert d.command == (5, 4, 0)  # ball x goal -> ball p+o -> ball pers.: one chain down to one bottom
+    assert d.active[5] == 0 and d.active[4] == 0 and d.active[0] == 0 and d.active[2] is None
     assert d.action is not None and np.argmax(d.action) == 1  # bottom module 0's policy: action 1
 
 
 def test_the_fallback_of_an_unable_search_is_not_counted_as_handling():
     g = five_layer_graph()
-    up = g.layers[4]
+    up = g.layers[5]
     up.add(0)
-    s = TaskStrategy(0.3, commit=True)
-    s.targets = {0: Contribution.one(0), 2: Contribution.one(0)}
+    s = TaskStrategy(0.3, commit=True, strict=True)
+    s.targets = {1: Contribution.one(0), 2: Contribution.one(0)}
     situate(g, [5, None, 5])
     d = s.decide(g)
     assert not d.able and d.chain[-1].activated  # the top's nearest module is activated anyway

@@ -128,6 +128,11 @@ class Ch5Config(ModulesConfig):
                                 "goal state activation reaches this (5.3.2: 'if there is no active modules on "
                                 "the lower layer'); a higher layer with no active module below has no state.",
                                 lo=0.0, hi=1.0)
+    sweep_every: int = param(0, "Steps between learning sweeps: every module of every learner learns again from "
+                             "the recent transitions it remembers (``replay`` of them; 0: never).", lo=0,
+                             hi=10000000)
+    sweeps: int = param(10, "Batch sweeps of eq. 4.4 per learning sweep (fewer when the values settle).", lo=0,
+                        hi=1000)
     stack: bool = param(False, "Stack layers above the declared ones (4.2.5) while the top has more than one "
                         "module (see scenarios/README.md for why the ch. 5 scenarios do not).")
 
@@ -227,7 +232,8 @@ class HierarchyLearner:
         self.cfg = cfg
         self.spaces = image_spaces(specs, cfg)
         self.n_actions = len(torque_grid(cfg.torque_grid))
-        params = replace(cfg.hierarchy_params(), stack=cfg.stack, active_floor=cfg.active_floor)
+        params = replace(cfg.hierarchy_params(), stack=cfg.stack, active_floor=cfg.active_floor,
+                         sweep_every=cfg.sweep_every, sweeps=cfg.sweeps)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True)
         self.tasks: list[Ch5Task] = []
@@ -299,7 +305,7 @@ class MonolithicLearner:
         self.n_actions = len(torque_grid(cfg.torque_grid))
         keys = state_keys("multiplicative", [np.arange(n) for n in self.sizes])
         base = cfg.hierarchy_params().bottom
-        self.params = replace(base, replay=0, max_modules=max(len(tasks), 1))
+        self.params = replace(base, max_modules=max(len(tasks), 1))
         self.layer = Layer(0, keys, np.arange(self.n_actions), self.params, n_parts=len(self.spaces), bottom=True)
         self.strides = np.cumprod([1] + self.sizes[::-1])[:-1][::-1]  # row-major index strides
         self.task_module: dict[str, int] = {}
@@ -361,15 +367,17 @@ class MonolithicLearner:
             seg = (seg[0], seg[1], seg[2] + 1)
             self.seg = seg
             if nearest_state(s0) != nearest_state(seg[0]) or seg[2] >= self.cfg.bottom_cap:
-                self.layer.learn(seg[0], seg[1], s0, remember=False)
+                self.layer.learn(seg[0], seg[1], s0, remember=self.cfg.sweep_every > 0)
                 self.seg = None
         elif s0 is None or a0 is None:
             self.seg = None
         self.prev = s0
         self.state = s0
-        self.g = self.layer.activations(s0)
         if learn:
             self.steps += 1
+            if self.cfg.sweep_every and self.steps % self.cfg.sweep_every == 0:
+                self.layer.sweep(self.cfg.sweeps)
+        self.g = self.layer.activations(s0)
         return []
 
     def decide(self, task: str) -> tuple[np.ndarray | None, bool]:

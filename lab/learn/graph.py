@@ -78,6 +78,8 @@ class HierarchyParams:
     handle_threshold: float = 0.3  # 4.2.6: a module can handle the situation if its g there is above this
     stack: bool = True  # stack layers above the declared ones (4.2.5)
     active_floor: float = 0.0  # a lower module is active (part of a higher state) when its g reaches this
+    sweep_every: int = 0  # steps between learning sweeps of every module over the recent transitions (0: none)
+    sweeps: int = 0  # batch sweeps of eq. 4.4 per learning sweep
 
 
 @dataclass(frozen=True)
@@ -345,6 +347,9 @@ class LayerGraph:
                 self.g[k] = self.layers[k].activations(p)
         if learn:
             self.steps += 1
+            if self.p.sweep_every and self.steps % self.p.sweep_every == 0:
+                for layer in self.layers:
+                    layer.sweep(self.p.sweeps)
             if self.p.stack and self.steps % self.p.layer_every == 0:
                 events += self.restack()
         return events

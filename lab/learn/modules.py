@@ -411,17 +411,10 @@ class Layer:
         carries the reward at the goal one transition further back.
         """
         self.Q[m] = 0.0
-        if len(self.buffer) and self.p.replay_sweeps > 0:
-            b = self.buffer
-            r = b.rows()
-            s_i, s_w = self._pad_index(b.s_k[r], b.s_w[r], self.state_keys)
-            a_i, a_w = self._pad_index(b.a_k[r], b.a_w[r], self.action_keys)
-            n_i, n_w = self._pad_index(b.n_k[r], b.n_w[r], self.state_keys)
-            ok = (s_w.sum(1) > 0) & (a_w.sum(1) > 0) & (n_w.sum(1) > 0)
-            if ok.any():
-                batch = Batch.make(s_i[ok], s_w[ok], a_i[ok], a_w[ok], n_i[ok], n_w[ok], self.n_states,
-                                   self.n_actions)
-                nearest = n_i[ok][np.arange(int(ok.sum())), np.argmax(n_w[ok], axis=1)]
+        if self.p.replay_sweeps > 0:
+            got = self._replay_batch()
+            if got is not None:
+                batch, nearest = got
                 reward = self.at_goal(nearest)[m].astype(float)
                 Qm = self.Q[m]
                 for _ in range(self.p.replay_sweeps):
@@ -429,6 +422,41 @@ class Layer:
                                        (0.0, 1.0)) < 1e-3:
                         break
         self.V[m] = self.Q[m].max(axis=1)
+
+    def _replay_batch(self) -> tuple[Batch, np.ndarray] | None:
+        """The remembered transitions as a :class:`~lab.learn.cq.Batch` by current indices, and the nearest
+        state of each one's next situation; None if none is usable."""
+        if not len(self.buffer):
+            return None
+        b = self.buffer
+        r = b.rows()
+        s_i, s_w = self._pad_index(b.s_k[r], b.s_w[r], self.state_keys)
+        a_i, a_w = self._pad_index(b.a_k[r], b.a_w[r], self.action_keys)
+        n_i, n_w = self._pad_index(b.n_k[r], b.n_w[r], self.state_keys)
+        ok = (s_w.sum(1) > 0) & (a_w.sum(1) > 0) & (n_w.sum(1) > 0)
+        if not ok.any():
+            return None
+        batch = Batch.make(s_i[ok], s_w[ok], a_i[ok], a_w[ok], n_i[ok], n_w[ok], self.n_states, self.n_actions)
+        return batch, n_i[ok][np.arange(int(ok.sum())), np.argmax(n_w[ok], axis=1)]
+
+    def sweep(self, sweeps: int) -> None:
+        """Every module learns again from the remembered recent transitions: ``sweeps`` batch sweeps of eq. 4.4
+        (:func:`~lab.learn.cq.batch_update`, step ``replay_alpha``), continuing from its values. Our choice (the
+        thesis says nothing about how often a transition is learned from): one pass of eq. 4.4 per transition
+        carries a reward one transition back per visit, and values far from a goal converge slowly."""
+        if self.n_modules == 0 or sweeps <= 0:
+            return
+        got = self._replay_batch()
+        if got is None:
+            return
+        batch, nearest = got
+        rewards = self.at_goal(nearest).astype(float)
+        for m in range(self.n_modules):
+            for _ in range(sweeps):
+                if cq.batch_update(self.Q[m], batch, rewards[m], self.p.replay_alpha, self.p.gamma, rewards[m],
+                                   (0.0, 1.0)) < 1e-3:
+                    break
+        self.refresh()
 
     @staticmethod
     def _pad_index(keys: np.ndarray, w: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
