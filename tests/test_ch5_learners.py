@@ -129,3 +129,21 @@ def test_the_agent_hands_over_by_the_rule_and_is_deterministic():
     # until a learner can handle a situation the initial controller drives: representative actions only
     tg = {tuple(t) for t in torque_grid(3)}
     assert all(t in tg for t, h, _ in o1 if not h)
+
+
+def test_a_monolithic_module_that_makes_no_progress_is_unable_until_the_situation_changes():
+    """The stall rule, as for the layers' bottom modules: g has not risen for stall_steps steps of its control."""
+    mono = MonolithicLearner(Ch5Config(alpha=0.5, gamma=0.9, stall_steps=3), SPACES,
+                             [Ch5Task("ball", {"perspective/ball": seen(0.5, 0.875)})])
+    fwd = Contribution.one(8)
+    lost = Centroid(False, math.nan, math.nan, -1)
+    for _ in range(30):
+        mono.begin()
+        for row in range(1, 8):
+            mono.observe({"perspective/ball": seen(0.5, row / 8), "perspective/goal": lost}, fwd)
+    here = {"perspective/ball": seen(0.5, 3 / 8), "perspective/goal": lost}
+    mono.observe(here, None, learn=False)
+    got = [mono.decide("ball")[1] for _ in range(5)]
+    assert got == [True, True, True, False, False]  # stuck at one situation: unable after 3 steps
+    mono.observe({"perspective/ball": seen(0.5, 4 / 8), "perspective/goal": lost}, None, learn=False)
+    assert mono.decide("ball")[1] is True  # the situation changed: able again

@@ -164,7 +164,7 @@ class MissionConfig:
                                "random place, so that round trips differ.")
     ball_clearance: float = param(0.8, "The replaced ball is at least this far from the robot (m).", lo=0.0,
                                   hi=10.0)
-    rescue_steps: int = param(1500, "Navigation: when no target was reached for this many steps, the robot is "
+    rescue_steps: int = param(600, "Navigation: when no target was reached for this many steps, the robot is "
                               "put at a seeded random place (a stuck robot; counted in the summary; 0: never).",
                               lo=0, hi=10000000)
 
@@ -529,6 +529,7 @@ class Ch5Agent:
         self.just_reached: str | None = None
         self.events: deque[str] = deque(maxlen=50)
         self.new_events: list[ModuleEvent | str] = []
+        self._spaces: dict[str, ImageSpace] | None = None
 
     # -- tasks ---------------------------------------------------------------------------------------------
     @property
@@ -546,7 +547,9 @@ class Ch5Agent:
         """The task's target is reached when, in each of its spaces, the situation's nearest representative
         state is the target's (the same reading for every learner)."""
         task = task or self.task
-        spaces = {sp.key: sp for sp in image_spaces(self._specs(), self.cfg).values()}
+        if self._spaces is None:
+            self._spaces = {sp.key: sp for sp in image_spaces(self._specs(), self.cfg).values()}
+        spaces = self._spaces
         for key, c in task.targets.items():
             sp = spaces[key]
             now, t = sp.contribution(obs.get(key)), sp.contribution(c)

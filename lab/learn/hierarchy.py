@@ -196,8 +196,12 @@ class TaskStrategy:
     def nearest(layer: Layer, t: Contribution) -> int:
         """The module whose goal is nearest the target: a task module at the target's nearest state (5.5.1),
         else the largest contribution of its goal in the target, then the highest activation there."""
-        at_goal = (layer.at_goal(t.idx) * t.w[None, :]).sum(axis=1)
-        task = (layer.fixed & layer.at_goal(np.array([_nearest(t)]))[:, 0]).astype(int)
+        hit = layer.at_goal(t.idx)
+        at_goal = (hit * t.w[None, :]).sum(axis=1)
+        task = (layer.fixed & hit[:, int(np.argmax(t.w))]).astype(int)
+        best = (task == task.max()) & (at_goal == at_goal[task == task.max()].max())
+        if best.sum() == 1:  # no tie for the activations to break
+            return int(np.flatnonzero(best)[0])
         return int(np.lexsort((-layer.activations(t), -at_goal, -task))[0])
 
     @staticmethod

@@ -192,11 +192,21 @@ class Layer:
         """(M, k): whether representative state idx[j] is (in) module m's goal."""
         idx = np.asarray(idx)
         hit = self.goals[:, None] == idx[None, :]
+        if not self.n_marginal:
+            return hit
         marginal = self.goal_part >= 0
         if marginal.any():
             comps = self._components()
             hit[marginal] = comps[self.goal_part[marginal]][:, idx] == self.goal_keys[marginal][:, None]
         return hit
+
+    @property
+    def n_marginal(self) -> int:
+        """How many modules have a marginal goal (cached on the goal_part array)."""
+        cache = getattr(self, "_marg_cache", None)
+        if cache is None or cache[0] is not self.goal_part:
+            cache = self._marg_cache = (self.goal_part, int((self.goal_part >= 0).sum()))
+        return cache[1]
 
     def _components(self) -> np.ndarray:
         """(n_parts, S): the lower module id of each input in each state key (cached per key array)."""
