@@ -147,3 +147,35 @@ def test_a_monolithic_module_that_makes_no_progress_is_unable_until_the_situatio
     assert got == [True, True, True, False, False]  # stuck at one situation: unable after 3 steps
     mono.observe({"perspective/ball": seen(0.5, 4 / 8), "perspective/goal": lost}, None, learn=False)
     assert mono.decide("ball")[1] is True  # the situation changed: able again
+
+
+def test_targets_in_one_or_two_spaces_and_bad_ones():
+    from lab.agent import ClearTarget, SetTarget
+    from lab.errors import UserError
+    from lab.experiments import ch5
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-navigate")
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    agent = ch5.make_agent(sc, rng, shadow=True)
+    step = sim.reset()
+    agent.begin_trial(step)
+    for _ in range(50):
+        step = sim.step(agent.act(step))
+    with pytest.raises(UserError, match=r"unknown image space 'omni/ball'; allowed: perspective/ball, perspective/goal"):
+        agent.handle(SetTarget({"omni/ball": (0.5, 0.5)}))
+    with pytest.raises(UserError, match=r"x and y must be in \[0, 1\]"):
+        agent.handle(SetTarget({"perspective/ball": (1.5, 0.5)}))
+    assert agent.task.name in ("ball", "goal")  # nothing changed
+    assert agent.handle(SetTarget({"perspective/ball": (0.5, 0.85), "perspective/goal": (0.5, 0.25)}))
+    assert agent.task.name == "target" and set(agent.task.targets) == {"perspective/ball", "perspective/goal"}
+    g = agent.hierarchy.graph
+    up = g.layers[2]
+    m = up.module_index(g.task_ids[("target", 2)])
+    assert up.goal_part[m] == -1 and up.fixed[m]  # a target in both spaces: one state of ball x goal
+    mono = agent.learners["monolithic"]
+    assert "target" in mono.task_module and mono.layer.n_modules == 3
+    step = sim.step(agent.act(step))
+    assert agent.hierarchy.strategy.path(g) == [2]  # the second procedure of 5.4 starts at ball x goal
+    assert agent.handle(ClearTarget()) and agent.task.name in ("ball", "goal")
