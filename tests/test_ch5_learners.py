@@ -163,7 +163,8 @@ def test_targets_in_one_or_two_spaces_and_bad_ones():
     agent.begin_trial(step)
     for _ in range(50):
         step = sim.step(agent.act(step))
-    with pytest.raises(UserError, match=r"unknown image space 'omni/ball'; allowed: perspective/ball, perspective/goal"):
+    with pytest.raises(UserError,
+                       match=r"unknown image space 'omni/ball'; allowed: perspective/ball, perspective/goal"):
         agent.handle(SetTarget({"omni/ball": (0.5, 0.5)}))
     with pytest.raises(UserError, match=r"x and y must be in \[0, 1\]"):
         agent.handle(SetTarget({"perspective/ball": (1.5, 0.5)}))
@@ -179,3 +180,38 @@ def test_targets_in_one_or_two_spaces_and_bad_ones():
     step = sim.step(agent.act(step))
     assert agent.hierarchy.strategy.path(g) == [2]  # the second procedure of 5.4 starts at ball x goal
     assert agent.handle(ClearTarget()) and agent.task.name in ("ball", "goal")
+
+
+def test_a_learner_file_holds_the_whole_graph_and_the_run_continues_identically(tmp_path):
+    """lab/learnerfile.py: the agent with both learners is written and read back; the restored agent's layers
+    equal the saved ones and it acts as the original does on the same stream."""
+    from lab.experiments import ch5
+    from lab.learnerfile import load_learner, save_learner
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-navigate")
+    tasks = ch5.tasks_of(sc)
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    a = ch5.make_agent(sc, rng, shadow=True, tasks=tasks)
+    step = sim.reset()
+    a.begin_trial(step)
+    for _ in range(300):
+        step = sim.step(a.act(step))
+    save_learner(tmp_path / "learner.npz", a, sc, 0, {"steps": 300, "trials": 0})
+    state, manifest = load_learner(tmp_path, expect_kind="ch5", expect_scenario="ch5-navigate")
+    assert manifest["steps"] == 300
+    (rng2,) = seeded(99, 1)
+    b = ch5.make_agent(sc, rng2, shadow=True, tasks=tasks)
+    b.restore(state)
+    for x, y in zip(a.hierarchy.graph.layers, b.hierarchy.graph.layers, strict=True):
+        np.testing.assert_array_equal(x.Q, y.Q)
+        np.testing.assert_array_equal(x.state_keys, y.state_keys)
+        assert x.goal_part.tolist() == y.goal_part.tolist()
+    np.testing.assert_array_equal(a.learners["monolithic"].layer.Q, b.learners["monolithic"].layer.Q)
+    obs = dict(a.obs)
+    ta, tb = [], []
+    for _ in range(20):  # the same percepts to both: the same decisions
+        ta.append(tuple(a.act_on(obs)))
+        tb.append(tuple(b.act_on(obs)))
+    assert ta == tb

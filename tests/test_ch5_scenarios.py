@@ -53,3 +53,20 @@ def test_a_bad_graph_on_the_command_line_is_one_line_and_exit_code_2(lab_cmd):
     assert proc.returncode == 2
     err = proc.stderr.strip()
     assert "\n" not in err and "layer 'b': unknown input 'c'; allowed: a, b" in err
+
+
+def test_ch5_shoot_reuses_the_learner_file_of_a_navigation_run(lab_cmd, tmp_path):
+    nav = tmp_path / "nav"
+    proc = lab_cmd("run", "ch5-navigate", "--steps", "300", "--out", str(nav), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert (nav / "learner.npz").stat().st_size > 1000
+    out = tmp_path / "shoot"
+    proc = lab_cmd("run", "ch5-shoot", "--trials", "2", "--set", f'experience.learner="{nav}"', "--out", str(out),
+                   "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["experience"]["source"].startswith(f"loaded from {nav / 'learner.npz'}")
+    assert s["experience"]["steps"] == 300
+    proc = lab_cmd("run", "ch5-shoot", "--trials", "2", "--set", f'experience.learner="{tmp_path / "nothing"}"',
+                   "--out", str(tmp_path / "bad"), "--no-progress")
+    assert proc.returncode == 2 and "nothing" in proc.stderr and "\n" not in proc.stderr.strip()

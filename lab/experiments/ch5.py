@@ -42,6 +42,7 @@ from lab.world.physics import Pose
 
 BUDGET = "steps"
 LEARNERS = ("hierarchy", "monolithic")
+AGENT_KIND = "ch5"  # the agent kind its learner file holds (Ch5Agent.name)
 
 
 @dataclass(frozen=True)
@@ -228,6 +229,8 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     runs = {}
     for name in LEARNERS:
         runs[name] = drive_run(scenario, name, steps, ctx, tasks, scenario.trace.window)
+        if name == "hierarchy":  # learner.npz: the layer graph at the end (ch5-shoot's experience)
+            ctx.save_learner(runs[name]["agent"], scenario, {"steps": steps, "trials": 0}, phase="navigate")
     window = scenario.learner.window
     learners = {n: summarise(r, steps, window) for n, r in runs.items()}
     rows = _rows(runs, steps, window, scenario.trace.log_every)
@@ -240,7 +243,9 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "speedup_to_follow_90": (m / h) if h and m else None,
             "targets": {t.name: {k: [round(c.x, 4), round(c.y, 4)] for k, c in t.targets.items()}
                         for t in tasks[0]},
-            "layers": _layers(runs["hierarchy"]["agent"])}
+            "layers": _layers(runs["hierarchy"]["agent"]),
+            "learner_file": {"path": str(ctx.out / "learner.npz"), "learner": "hierarchy",
+                             "save_s": round(ctx.last_save_s, 3)}}
 
 
 def _layers(agent: Ch5Agent) -> list[dict]:

@@ -44,7 +44,9 @@ LEARNERS = ("with_experience", "from_scratch", "monolithic")
 class ExperienceConfig:
     """[experience]: the navigation run whose lower layers the learner with experience reuses (5.5.3)."""
 
-    steps: int = param(10000, "Control steps of round trips between the ball and the goal (5.5.2).", lo=1)
+    learner: str = param("", "A ch5-navigate run folder (or its learner.npz) whose layer graph to reuse; "
+                         "empty: make the navigation run here first, in this process.")
+    steps: int = param(10000, "Control steps of that navigation run, when it is made here (5.5.2).", lo=1)
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,10 @@ def navigation_scenario(scenario: Scenario) -> Scenario:
 
 
 def experienced(scenario: Scenario, ctx: RunContext) -> tuple[HierarchyLearner, dict]:
-    """Round trips between the ball and the goal (5.5.2) by the layer graph; returns it and a summary."""
+    """The layer graph of a navigation run (5.5.2): read from ``[experience] learner`` (a ch5-navigate run's
+    learner file) or made here by round trips between the ball and the goal; returns it and a summary."""
+    if scenario.experience.learner:
+        return loaded(scenario)
     nav = navigation_scenario(scenario)
     steps = scenario.experience.steps
     r = ch5.drive_run(nav, "hierarchy", steps, ctx, ch5.tasks_of(nav), desc=f"{scenario.name}: experience")
@@ -78,6 +83,27 @@ def experienced(scenario: Scenario, ctx: RunContext) -> tuple[HierarchyLearner, 
     return h, {"source": "learned in this run: ch5-navigate's round trips (no saved learner)", "steps": steps,
                "following_last": s["following_last"], "round_trips_per_1000": s["round_trips_per_1000"],
                "modules_per_layer": s["modules_per_layer"]}
+
+
+def loaded(scenario: Scenario) -> tuple[HierarchyLearner, dict]:
+    """The hierarchy of a ch5-navigate learner file, in that file's own configuration."""
+    from lab.learnerfile import read_learner, scenario_of
+
+    f = read_learner(scenario.experience.learner, expect_kind=ch5.AGENT_KIND, expect_scenario="ch5-navigate")
+    nav = scenario_of(f.manifest)
+    if [s.space for s in nav.graph.specs() if s.bottom] != [s.space for s in scenario.graph.specs() if s.bottom]:
+        from lab.errors import UserError
+
+        raise UserError(f"[experience] learner = {scenario.experience.learner!r}: its bottom layers read "
+                        f"{[s.space for s in nav.graph.specs() if s.bottom]}, this graph's "
+                        f"{[s.space for s in scenario.graph.specs() if s.bottom]}")
+    (rng,) = seeded(nav.run.seed + 1, 1)
+    agent = ch5.make_agent(nav, rng, drive="hierarchy", shadow=False)
+    agent.restore(f.agent)
+    m = f.manifest
+    return agent.hierarchy, {"source": f"loaded from {f.path} (saved by {m['scenario']['name']}, seed {m['seed']})",
+                             "steps": int(m.get("steps") or 0),
+                             "modules_per_layer": [layer.n_modules for layer in agent.hierarchy.graph.layers]}
 
 
 def reuse_lower_layers(scenario: Scenario, nav: HierarchyLearner, tasks) -> HierarchyLearner:

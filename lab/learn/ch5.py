@@ -280,13 +280,25 @@ class HierarchyLearner:
         return d.action, bool(d.able and d.action is not None)
 
     def save(self) -> dict[str, Any]:
-        return {"graph": self.graph.save(), "task": self.task}
+        s = self.strategy
+        return {"graph": self.graph.save(), "task": self.task,
+                "strategy": {"unable": {int(k): sorted(v) for k, v in s.unable.items()}, "region": s._region,
+                             "watch": s._watch, "hold": s._hold, "hold_able": s._hold_able}}
 
     def restore(self, st: dict[str, Any]) -> None:
         self.graph.restore(st["graph"])
         self.task = None
         if st.get("task"):
-            self.decide(st["task"])
+            t = next(x for x in self.tasks if x.name == st["task"])
+            self.task = t.name
+            self.strategy.targets = dict(self._graph_task(t).targets)
+        s, ss = self.strategy, st.get("strategy")
+        if ss is not None:  # the strategy's progress: unable modules, region, stall watch, held module
+            s.unable = {int(k): set(v) for k, v in ss["unable"].items()}
+            s._region = tuple(ss["region"]) if isinstance(ss["region"], (list, tuple)) else ss["region"]
+            s._watch = None if ss["watch"] is None else tuple(ss["watch"])
+            s._hold = None if ss["hold"] is None else tuple(ss["hold"])
+            s._hold_able = bool(ss["hold_able"])
 
 
 class MonolithicLearner:
@@ -411,6 +423,7 @@ class MonolithicLearner:
     def save(self) -> dict[str, Any]:
         c = self.prev
         return {"layer": self.layer.state(), "task_module": dict(self.task_module), "steps": self.steps,
+                "task": self.task, "watch": self._watch, "unable": self._unable,
                 "prev": None if c is None else (c.idx.copy(), c.w.copy()),
                 "seg": None if self.seg is None else ((self.seg[0].idx.copy(), self.seg[0].w.copy()),
                                                       (self.seg[1].idx.copy(), self.seg[1].w.copy()), self.seg[2])}
@@ -427,6 +440,9 @@ class MonolithicLearner:
         self.seg = None if s is None else (c(s[0]), c(s[1]), int(s[2]))
         self.state = self.prev
         self.g = self.layer.activations(self.prev)
+        self.task = st.get("task")
+        self._watch = None if st.get("watch") is None else tuple(st["watch"])
+        self._unable = st.get("unable")
 
 
 class Following:
