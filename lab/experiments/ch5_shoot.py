@@ -44,8 +44,9 @@ LEARNERS = ("with_experience", "from_scratch", "monolithic")
 class ExperienceConfig:
     """[experience]: the navigation run whose lower layers the learner with experience reuses (5.5.3)."""
 
-    learner: str = param("", "A ch5-navigate run folder (or its learner.npz) whose layer graph to reuse; "
-                         "empty: make the navigation run here first, in this process.")
+    learner: str = param("", "A ch5-navigate run folder (or its learner.npz) whose layer graph to reuse, '{seed}' "
+                         "replaced by this run's seed (e.g. runs/ch5-navigate-s0-4/seed-{seed}); empty: make the "
+                         "navigation run here first, in this process.")
     steps: int = param(10000, "Control steps of that navigation run, when it is made here (5.5.2).", lo=1)
 
 
@@ -89,7 +90,8 @@ def loaded(scenario: Scenario) -> tuple[HierarchyLearner, dict]:
     """The hierarchy of a ch5-navigate learner file, in that file's own configuration."""
     from lab.learnerfile import read_learner, scenario_of
 
-    f = read_learner(scenario.experience.learner, expect_kind=ch5.AGENT_KIND, expect_scenario="ch5-navigate")
+    path = scenario.experience.learner.replace("{seed}", str(scenario.run.seed))
+    f = read_learner(path, expect_kind=ch5.AGENT_KIND, expect_scenario="ch5-navigate")
     nav = scenario_of(f.manifest)
     if [s.space for s in nav.graph.specs() if s.bottom] != [s.space for s in scenario.graph.specs() if s.bottom]:
         from lab.errors import UserError
