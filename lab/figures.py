@@ -34,6 +34,9 @@ FIGURES = (
            "band), the learner against the uniform grid"),
     Figure("ch4", "ch4-navigate", ("--seed", "0"), "ch4-navigate-s0", "goal_states.png", "ch4_goal_states.png",
            "Figs. 4.8-4.9: the bottom modules' goal states on both image spaces after 240,000 steps, seed 0"),
+    Figure("ch5", "ch5-navigate", ("--seeds", "0-4"), "ch5-navigate-s0-4", "fig5_12_following.png",
+           "ch5_following.png", "Fig. 5.12: the policy-following rate of the layer graph and of the monolithic "
+           "learner over 30,000 steps of round trips, seeds 0-4 (mean and band)"),
 )
 
 
