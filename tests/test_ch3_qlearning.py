@@ -50,13 +50,14 @@ def test_greedy_and_epsilon_greedy_selection():
 def test_transfer_eqs_3_3_and_3_4_by_hand():
     # representatives: old state of each, new state of each
     old = np.array([0, 0, 0, 1, 1, 1, 1])
-    new = np.array([0, 0, 1, 1, 2, 2, 2])
+    new = np.array([0, 1, 1, 1, 2, 2, 2])
     T = transfer_matrix(old, new, 2, 3)
-    assert T.tolist() == [[2, 1, 0], [0, 1, 3]]
+    assert T.tolist() == [[1, 2, 0], [0, 1, 3]]
     Q_old = np.array([[1.0, -1.0], [0.0, 2.0]])
     Q_new = transfer_q(Q_old, T)
-    # w_ji = t(j, i) / sum_l t(l, i): new 0 <- old 0; new 1 <- (old 0 + old 1) / 2; new 2 <- old 1
-    assert Q_new.tolist() == [[1.0, -1.0], [0.5, 0.5], [0.0, 2.0]]
+    # w_ji = t(j, i) / sum_l t(l, i): new 0 <- old 0; new 1 <- (2 old 0 + 1 old 1) / 3 -- the counts weigh,
+    # not just which old states meet there (that would give (0.5, 0.5)); new 2 <- old 1
+    np.testing.assert_allclose(Q_new, [[1.0, -1.0], [2 / 3, 0.0], [0.0, 2.0]], atol=1e-12)
     # a split of one old state into two keeps both halves' values: knowledge is re-used, never reset
     assert transfer_q(Q_old, transfer_matrix([0, 0, 1], [0, 1, 2], 2, 3)).tolist() == [[1, -1], [1, -1], [0, 2]]
 
@@ -72,10 +73,10 @@ def test_learning_rate_schedule_by_hand():
 
 def test_update_counts_are_carried_over_like_q_by_hand():
     # old state 0 (3 representatives) splits into new 0 and 1; new 1 also holds one of old 1's
-    T = transfer_matrix([0, 0, 0, 1, 1, 1, 1], [0, 0, 1, 1, 2, 2, 2], 2, 3)
+    T = transfer_matrix([0, 0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 2, 2, 2], 2, 3)
     N_old = np.array([[40.0, 0.0], [10.0, 6.0]])
-    # new 0 <- old 0; new 1 <- (old 0 + old 1) / 2 = (25, 3); new 2 <- old 1
-    assert transfer_counts(N_old, T).tolist() == [[40.0, 0.0], [25.0, 3.0], [10.0, 6.0]]
+    # new 0 <- old 0; new 1 <- (2 old 0 + 1 old 1) / 3 = (30, 2); new 2 <- old 1
+    np.testing.assert_allclose(transfer_counts(N_old, T), [[40.0, 0.0], [30.0, 2.0], [10.0, 6.0]], atol=1e-12)
     # a new state no representative reaches starts at zero
     assert transfer_counts(N_old, transfer_matrix([0, 1], [0, 1], 2, 3))[2].tolist() == [0.0, 0.0]
 
