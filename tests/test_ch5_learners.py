@@ -106,6 +106,13 @@ def test_the_agent_hands_over_by_the_rule_and_is_deterministic():
     sc = load_scenario("ch5-navigate", ["learner.gamma=0.9", "learner.alpha=0.5"])
     tasks = ch5.tasks_of(sc)
 
+    def initial(agent) -> tuple:
+        """What the initial controller would do at the agent's current percept and task."""
+        key = f"{agent.initial_cfg.camera}/{agent.object_of(agent.task)}"
+        t = agent.task.targets.get(key)
+        return tuple(initial_action(agent.obs.get(key, Centroid(False, 0, 0, 0)), agent.initial_cfg, agent.torques,
+                                    t.y if t is not None and t.seen else None))
+
     def run(n: int, drive: str):
         sim = Simulation(sc)
         (rng,) = seeded(sim.seed + 1, 1)
@@ -115,7 +122,8 @@ def test_the_agent_hands_over_by_the_rule_and_is_deterministic():
         out = []
         for _ in range(n):
             step = sim.step(agent.act(step))
-            out.append((tuple(agent.last_torques), agent.learned_now["hierarchy"], agent.learned_now["monolithic"]))
+            out.append((tuple(agent.last_torques), agent.learned_now["hierarchy"], agent.learned_now["monolithic"],
+                        initial(agent)))
         return agent, out, sim
 
     a1, o1, _ = run(400, "hierarchy")
@@ -126,9 +134,11 @@ def test_the_agent_hands_over_by_the_rule_and_is_deterministic():
     a3.restore(state)
     for x, y in zip(a1.hierarchy.graph.layers, a3.hierarchy.graph.layers, strict=True):
         np.testing.assert_array_equal(x.Q, y.Q)
-    # until a learner can handle a situation the initial controller drives: representative actions only
+    # the rule: where the driver (the hierarchy) cannot handle the situation the initial controller drives,
+    # where it can, its own action does (seed 0: 9 of the 400 steps, 2 of them between the grid's torques)
     tg = {tuple(t) for t in torque_grid(3)}
-    assert all(t in tg for t, h, _ in o1 if not h)
+    assert all(t == init and t in tg for t, h, _, init in o1 if not h)
+    assert any(h for _, h, _, _ in o1) and any(t != init for t, h, _, init in o1 if h)
 
 
 def test_a_monolithic_module_that_makes_no_progress_is_unable_until_the_situation_changes():
