@@ -251,6 +251,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError("lab run: --record records one seed; use --seed with --record")
     out = args.out or Path("runs") / f"{scenario.name}-s{args.seeds[0]}-{args.seeds[-1]}"
     jobs = args.jobs or os.cpu_count() or 1
+    from lab.provenance import environment
+
+    environment()  # the commit and versions the seeds start from, not those at the end
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=min(jobs, len(args.seeds))) as pool:
         futures = [pool.submit(_run_one, str(scenario.path), overrides + [f"run.seed={s}"], out / f"seed-{s}",
