@@ -111,7 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "process's RSS at the start, after 5 minutes and at the end")
     b.add_argument("--clients", action="store_true",
                    help="8 pages at once, then connect/disconnect cycles: tracebacks, the loop, RSS")
-    b.add_argument("--scenario", default=None, help="scenario of --soak (default ch3-shoot) or --clients")
+    b.add_argument("--scenario", default=None,
+                   help="scenario of --soak (default ch3-shoot), --clients or --serve (default random-walk)")
+    b.add_argument("--pin", action="store_true",
+                   help="with --serve: the lab on core 0 and the browser on core 1 (the server's own share)")
 
     v = sub.add_parser("serve", help="serve the live dashboard on http://127.0.0.1:8080")
     v.add_argument("--scenario", default=None, help="the scenario to start with")
@@ -348,7 +351,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from lab.server.bench import bench_serve
 
         def once() -> dict:
-            return bench_serve()
+            return bench_serve(args.scenario or "random-walk", pinned=args.pin)
     else:
         from lab.bench import bench
 

@@ -76,16 +76,49 @@ def _cpu_s(tids: list[int], proc: str = "self") -> float:
     return total / tick
 
 
-def _chromium_cpu_s() -> float:
-    total = 0.0
+def _descendants(pid: int | None = None) -> list[int]:
+    """Process ids of every descendant of a process (default: this one): the bench's own browser and its
+    playwright driver, not the chromium of anybody else on the machine."""
+    pid = os.getpid() if pid is None else pid
+    children: dict[int, list[int]] = {}
     for d in Path("/proc").glob("[0-9]*"):
         try:
-            if b"chromium" in (d / "cmdline").read_bytes():
-                tids = [int(t.name) for t in (d / "task").iterdir()]
-                total += _cpu_s(tids, d.name)
-        except OSError:
-            pass
-    return total
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(d.name))
+    out, todo = [], list(children.get(pid, []))
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(children.get(p, []))
+    return out
+
+
+def _tids(pid: int | str) -> list[int]:
+    try:
+        return [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+    except OSError:
+        return []
+
+
+def _chromium_cpu_s() -> float:
+    """CPU seconds of this process's browser (every descendant process: chromium and playwright's driver)."""
+    return sum(_cpu_s(_tids(p), str(p)) for p in _descendants())
+
+
+def pin(pids: list[int], cpu: int) -> int:
+    """Pin every thread of some processes to one core (``sched_setaffinity`` per thread: on Linux it sets one
+    thread; threads and processes started later inherit their creator's); returns how many were pinned."""
+    n = 0
+    for pid in pids:
+        for tid in _tids(pid):
+            try:
+                os.sched_setaffinity(tid, {cpu})
+                n += 1
+            except OSError:  # the thread ended meanwhile
+                pass
+    return n
 
 
 def _cpu_snapshot() -> dict[str, float]:
@@ -106,7 +139,10 @@ def _steps_per_s(rt: Runtime, seconds: float) -> float:
 
 
 def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: float = 15.0, clicks: int = 12,
-                seed: int = 0) -> dict:
+                seed: int = 0, pinned: bool = False) -> dict:
+    """See the module docstring. ``pinned``: the lab (every thread of this process) on core 0, the browser
+    (chromium and playwright's driver) on core 1, so that the server's own cost shows apart from the
+    browser's drawing (issue 23); both cores must exist and be allowed."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -116,7 +152,13 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
 
     if chromium_path() is None:
         raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
-    out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz}
+    out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz,
+                                         "pinned": "lab on core 0, browser on core 1" if pinned else "no"}
+    if pinned:
+        if not {0, 1} <= os.sched_getaffinity(0):
+            raise UserError(f"lab bench --serve --pin: needs cores 0 and 1, this process may use "
+                            f"{sorted(os.sched_getaffinity(0))}")
+        pin([os.getpid()], 0)
     # 1. the loop alone
     rt = Runtime(scenario, seed, mode="fast").start()
     time.sleep(1.0)
@@ -131,6 +173,8 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     try:
         with sync_playwright() as p:
             browser = launch(p)
+            if pinned:
+                pin(_descendants(), 1)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.add_init_script(_DRAWS_JS)
             page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
@@ -139,6 +183,8 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
             page.locator("img[src^='blob:']").first.wait_for(timeout=30000)
             page.evaluate(_COUNTERS_JS)
+            if pinned:  # processes the browser started for the page
+                pin(_descendants(), 1)
             time.sleep(2.0)
             c0 = page.evaluate("() => ({...window.__lab})")
             w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
@@ -159,6 +205,7 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             out["client_over_no_client"] = round(out["steps_per_s_one_client"] / out["steps_per_s_no_client"], 3)
             out["dashboard_pushes_per_s"] = round((r1 - r0) / dt, 1)
             out["dashboard_push_ms"] = round(lab.dashboard.refresh_s / max(lab.dashboard.refreshes, 1) * 1e3, 2)
+            out.update(getattr(lab.dashboard, "cost", dict)())  # the push's own split
             out["page_ws_messages_per_s"] = round((w1 - w0) / dt, 1)
             out["page_image_elements"] = n_imgs
             out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)

@@ -9,9 +9,15 @@ Threads: viser 1.1.1 wakes its asyncio event loop from whatever thread queues a 
 ``asyncio.Event.set()`` off the loop thread (``AsyncMessageBuffer.push``); racing the loop, that raised
 ``deque mutated during iteration``. The only thread on which touching viser's handles is safe is viser's
 event loop thread itself (where its ``async def`` callbacks run), so every GUI and scene change here runs
-there: the callbacks are ``async``, the refresh thread hands each frame's refresh to the loop
-(:meth:`_call`), and results of the simulation loop come back through :meth:`_post`. The refresh thread
-reads the runtime's latest frame at ``rate_hz``: the simulation loop never waits for the dashboard.
+there: the callbacks are ``async`` and results of the simulation loop come back through :meth:`_post`.
+
+A push (issue 23): the dashboard's own thread reads the runtime's latest frame at ``rate_hz``, draws and
+encodes what changed into an :class:`~lab.server.outbox.Outbox` (unchanged values and pictures are dropped
+there, a picture shown twice is encoded once), and hands the outbox to viser's thread, which only stores
+the values and queues the messages (:meth:`_apply`). When no page has taken the previous push yet, the
+frame is dropped instead of queued (:meth:`_pages_behind`), and when the pushes would take more than
+``BUDGET`` of a core the dashboard lowers its own rate and says so on the status line (:meth:`_adapt`).
+The simulation loop never waits for the dashboard.
 """
 
 from __future__ import annotations
@@ -49,12 +55,15 @@ from lab.runtime import (
 )
 from lab.sense.senses import SetCameraNoise
 from lab.server.draw import annotate
-from lab.server.field3d import FieldScene
+from lab.server.field3d import JPEG_QUALITY, FieldScene
 from lab.server.guard import SEED_MAX, GuiChecks, check_integer
 from lab.server.learners import LearnerFilesPanel
+from lab.server.outbox import Outbox, ViewContext, ViewGui
 from lab.server.views import view_for
 from lab.world import commands as wc
 
+BUDGET = 0.15  # at most this share of one core for the dashboard's pushes (composing and applying them)
+MIN_RATE_HZ = 2.0  # the lowest rate the dashboard lowers itself to
 SPEEDS = {"x0.25": 0.25, "x0.5": 0.5, "real time (30 ms/step)": 1.0, "x2": 2.0, "x4": 4.0, "x10": 10.0,
           "fast": None}
 
@@ -106,6 +115,17 @@ class Dashboard:
         self.loop: asyncio.AbstractEventLoop = server._event_loop
         self.checks = checks or GuiChecks()
         self.period = 1.0 / rate_hz
+        self.max_rate_hz = self.rate_hz = float(rate_hz)
+        self._out = Outbox()
+        self._push_lock = threading.Lock()
+        self._wake = threading.Event()
+        self._force = True  # the first push sends everything
+        self._last_msg = -1  # the broadcast buffer's id of the last message of the last push
+        self._cost_avg: float | None = None  # seconds of CPU per push (moving average), for the rate
+        self.dropped = 0  # frames not pushed because no page had taken the previous one (for benchmarks, tests)
+        self.compose_s = 0.0  # CPU of the pushes on the dashboard thread (drawing, comparing, encoding)
+        self.encode_s = 0.0  # of it, in the image encoders (OpenCV, out of the interpreter lock)
+        self.apply_s = 0.0  # CPU of the pushes on viser's thread (storing values, queueing messages)
         self.record_dir = Path(record_dir) if record_dir is not None else Path("runs") / "recordings"
         self._in_force: dict[str, Any] = {}  # input uuid -> the value the loop accepted (shown after a refusal)
         self._loading: str | None = None  # "loading scenario ..." while a LoadScenario is on its way
@@ -119,7 +139,7 @@ class Dashboard:
         self.view: Any = None
         self._view_type: type | None = None
         self.refreshes = 0  # frames pushed (for benchmarks)
-        self.refresh_s = 0.0  # time spent pushing them
+        self.refresh_s = 0.0  # wall time spent pushing them
         gui = server.gui
         gui.configure_theme(show_share_button=False, control_width="large", titlebar_content=None)
         f = runtime.frame
@@ -218,7 +238,6 @@ class Dashboard:
         for h in (self.scenario, self.seed, self.speed, self.exploration, self.diameter, self.friction,
                   self.pixel_noise, self.miss, self.motor_noise):
             self._in_force[h._impl.uuid] = h.value
-        self.refresh(force=True)
 
     @classmethod
     def on_viser_thread(cls, server: viser.ViserServer, runtime: Runtime, **kwargs: Any) -> Dashboard:
@@ -268,6 +287,7 @@ class Dashboard:
         return self
 
     def stop(self) -> None:
+        self._wake.set()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
@@ -276,7 +296,7 @@ class Dashboard:
         while not self._stop.is_set():
             t0 = time.perf_counter()
             try:
-                self._call(self.refresh).result(timeout=30.0)
+                self.refresh()
             except RuntimeError:  # the event loop is closed: the server stopped
                 if self.loop.is_closed():
                     return
@@ -284,7 +304,24 @@ class Dashboard:
             except Exception:  # the page must keep going whatever one frame did
                 if not self._stop.is_set():
                     traceback.print_exc()
-            self._stop.wait(max(0.0, self.period - (time.perf_counter() - t0)))
+            self._wake.wait(max(0.0, 1.0 / self.rate_hz - (time.perf_counter() - t0)))
+            self._wake.clear()
+
+    def _on_loop(self, fn: Callable[[], Any], timeout: float = 30.0) -> Any:
+        """``fn()`` on viser's event loop thread, waited for (at once if already there)."""
+        if self._on_viser_thread():
+            return fn()
+        fut: Future = Future()
+
+        def run() -> None:
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn())
+                except BaseException as e:  # the waiting thread raises it
+                    fut.set_exception(e)
+
+        self.loop.call_soon_threadsafe(run)
+        return fut.result(timeout=timeout)
 
     # -- input ----------------------------------------------------------------------------------------------
     def _send(self, command: object, event: Any = None, inputs: tuple = (),
@@ -428,7 +465,10 @@ class Dashboard:
     def _md(self, handle: viser.GuiMarkdownHandle, text: str) -> None:
         if self._texts.get(id(handle)) != text:
             self._texts[id(handle)] = text
-            handle.content = text
+            if self._on_viser_thread():  # a callback (the loader's notice): at once
+                handle.content = text
+            else:
+                self._out.set(handle, "content", text)
 
     @staticmethod
     def _reward_scales(f: Frame) -> dict:
@@ -445,23 +485,87 @@ class Dashboard:
         return next((k for k, v in SPEEDS.items() if v == f.speed), "real time (30 ms/step)")
 
     def refresh(self, force: bool = False) -> None:
-        """Push the runtime's latest frame to every panel (only what changed)."""
+        """Push the runtime's latest frame to every panel (only what changed). From viser's thread (a callback)
+        it asks the dashboard's thread to push at once instead."""
+        if self._on_viser_thread():
+            self._force = self._force or force
+            self._wake.set()
+            return
+        with self._push_lock:
+            self._push(force)
+
+    def _push(self, force: bool) -> None:
+        force = force or self._force
         f = self.runtime.frame
         if f.serial == self._serial and not force:
             return
-        t0 = time.perf_counter()
+        if not force and self._pages_behind():
+            self.dropped += 1
+            self._adapt(None)
+            return
+        self._force = False
+        t0, c0, e0 = time.perf_counter(), time.thread_time(), self._out.encode_s
         self._serial = f.serial
-        with self.server.atomic():
-            new_session = f.session != self._session
-            if new_session:
-                self._new_session(f)
-            self._status(f)
-            images = self._cameras(f, new_session)
-            self.field.update(f, images, self._target_label(f))
-            self._learning(f)
-            self._learner(f)
+        new_session = f.session != self._session
+        if new_session:
+            self._on_loop(lambda: self._new_session(f))
+        self._status(f)
+        images = self._cameras(f, new_session)
+        self.field.update(f, images, self._target_label(f), self._out, self._on_loop)
+        self._learning(f)
+        self._learner(f)
+        compose = time.thread_time() - c0
+        apply = self._on_loop(self._apply)
+        self.compose_s += compose
+        self.encode_s += self._out.encode_s - e0
+        self.apply_s += apply
         self.refreshes += 1
         self.refresh_s += time.perf_counter() - t0
+        self._adapt(compose + apply)
+
+    def _apply(self) -> float:
+        """Viser's thread: the outbox's values into the handles, their messages queued as one batch."""
+        c0 = time.thread_time()
+        with self.server.atomic():
+            self._out.apply()
+        self._last_msg = self._buffer().message_counter - 1
+        return time.thread_time() - c0
+
+    def _buffer(self) -> Any:
+        return self.server._websock_server._broadcast_buffer  # viser 1.1.1: the messages every page gets
+
+    def _pages_behind(self) -> bool:
+        """True when pages are connected and none has yet taken the last message of the previous push (its
+        websocket is still sending older ones): a new push would only wait in the buffer, so drop it."""
+        cursors = list(self._buffer().generator_cursors.values())
+        return bool(cursors) and max(cursors) < self._last_msg
+
+    def _adapt(self, cost: float | None) -> None:
+        """Lower the rate when the pushes (CPU seconds each, moving average) would take more than ``BUDGET``
+        of a core or a page cannot keep up (``cost`` None: a dropped frame); raise it back when they cost
+        less again."""
+        if cost is not None:
+            self._cost_avg = cost if self._cost_avg is None else 0.8 * self._cost_avg + 0.2 * cost
+        if self._cost_avg is None:
+            return
+        rate = min(self.max_rate_hz, BUDGET / max(self._cost_avg, 1e-6))
+        if cost is None:  # a page is behind: a little slower than now
+            rate = min(rate, 0.9 * self.rate_hz)
+        elif rate > self.rate_hz:  # back up slowly
+            rate = min(rate, self.rate_hz * 1.1 + 0.1)
+        self.rate_hz = max(MIN_RATE_HZ, min(self.max_rate_hz, rate))
+
+    def cost(self) -> dict[str, float]:
+        """The pushes' cost so far, per push (for ``lab bench --serve``)."""
+        n = max(self.refreshes, 1)
+        return {"dashboard_push_cpu_ms": round((self.compose_s + self.apply_s) / n * 1e3, 3),
+                "dashboard_push_compose_cpu_ms": round(self.compose_s / n * 1e3, 3),
+                "dashboard_push_encode_ms": round(self.encode_s / n * 1e3, 3),
+                "dashboard_push_interpreter_ms": round((self.compose_s + self.apply_s - self.encode_s) / n * 1e3, 3),
+                "dashboard_push_apply_cpu_ms": round(self.apply_s / n * 1e3, 3),
+                "dashboard_frames_dropped": self.dropped, "dashboard_rate_hz_now": round(self.rate_hz, 1),
+                "dashboard_values_sent": self._out.sets, "dashboard_values_unchanged": self._out.unchanged,
+                "dashboard_images_encoded": self._out.encoded, "dashboard_images_shared": self._out.shared}
 
     def _new_session(self, f: Frame) -> None:
         self._session = f.session
@@ -476,10 +580,10 @@ class Dashboard:
         with self.camera_folder:
             for cam in (f.last.percept.views if f.last.percept else {}):
                 self.images[cam] = (self.server.gui.add_image(np.zeros((8, 8, 3), np.uint8), label=f"{cam}",
-                                                              format="jpeg", jpeg_quality=80),
+                                                              format="jpeg", jpeg_quality=JPEG_QUALITY),
                                     self.server.gui.add_image(np.zeros((8, 8, 3), np.uint8),
                                                               label=f"{cam} detections", format="jpeg",
-                                                              jpeg_quality=80))
+                                                              jpeg_quality=JPEG_QUALITY))
         sc = f.scenario
         self._md(self.hint, f"💡 {sc.scenario.hint}" if sc.scenario.hint else "")
         for handle, value in ((self.diameter, sc.ball.diameter), (self.friction, sc.ball.rolling_friction),
@@ -501,7 +605,7 @@ class Dashboard:
             f.mode]
         self._md(self.status, f"**step {f.step}** · **trial {f.trial}** · {mode} · "
                               f"{f.steps_per_s:.0f} steps/s  \n{f.scenario.name} · seed {f.seed} · "
-                              f"agent {f.agent_name}")
+                              f"agent {f.agent_name}{self._rate_note()}")
         n = f.notice
         icon = {"info": "ℹ️", "warning": "⚠️", "error": "⛔"}
         self._md(self.notice, self._loading or (f"{icon.get(n.level, '')} {n.text}" if n else ""))
@@ -513,6 +617,13 @@ class Dashboard:
         else:
             self._md(self.record_info, f"{'**recording**' if r.active else 'closed'}: `{r.path}` · "
                                        f"{r.size_bytes / 1e6:.2f} MB")
+
+    def _rate_note(self) -> str:
+        """What the status line says when the dashboard has lowered its own rate (see :meth:`_adapt`)."""
+        if self.rate_hz >= self.max_rate_hz - 0.5:
+            return ""
+        return (f"  \n⏬ page updates at {self.rate_hz:.0f} Hz, lowered from {self.max_rate_hz:.0f} Hz so the loop "
+                f"keeps its speed ({self.dropped} frames dropped for a slow page)")
 
     def _targets(self, f: Frame) -> dict[str, dict[str, tuple[float, float]]]:
         out: dict[str, dict[str, tuple[float, float]]] = {}
@@ -539,8 +650,8 @@ class Dashboard:
             ann = annotate(view.image, view.blobs, targets.get(cam))
             if cam in self.images:
                 raw, det = self.images[cam]
-                raw.image = view.image
-                det.image = ann
+                self._out.set(raw, "image", view.image)
+                self._out.set(det, "image", ann)  # the camera's board shows it too: encoded once
             boards[cam] = ann
         return boards
 
@@ -554,26 +665,27 @@ class Dashboard:
             self._hist_len = len(h.trial)
             if len(h.trial):
                 x = h.trial.astype(float)
-                self.plot_success.data = (x, h.success_rate)
+                self._out.set(self.plot_success, "data", (x, h.success_rate))
                 if np.isfinite(h.n_states).any():  # agents without states (scripted ones) leave it empty
-                    self.plot_states.data = (x, np.nan_to_num(h.n_states, nan=0.0))
+                    self._out.set(self.plot_states, "data", (x, np.nan_to_num(h.n_states, nan=0.0)))
             else:
-                self.plot_success.data = (np.zeros(1), np.zeros(1))
-                self.plot_states.data = (np.zeros(1), np.zeros(1))
+                self._out.set(self.plot_success, "data", (np.zeros(1), np.zeros(1)))
+                self._out.set(self.plot_states, "data", (np.zeros(1), np.zeros(1)))
         if len(f.rewards):
             n = len(f.rewards)
-            self.plot_reward.data = (np.arange(f.step - n + 1, f.step + 1, dtype=float), f.rewards)
+            self._out.set(self.plot_reward, "data", (np.arange(f.step - n + 1, f.step + 1, dtype=float), f.rewards))
 
     def _learner(self, f: Frame) -> None:
         cls = view_for(f.learner)
         if cls is not self._view_type:
             if self.view is not None:
                 self.view.remove()
-            with self.learner_box:
-                self.view = cls(self.server.gui)
+            # the view runs here, on the dashboard's thread: its additions go to viser's thread, its
+            # assignments to the push's outbox (lab.server.outbox.ViewGui)
+            self.view = cls(ViewGui(self.server.gui, ViewContext(self._on_loop, self._out, self.learner_box)))
             self._view_type = cls
         self.view.update(f.learner)
         eps = getattr(f.learner, "epsilon", None)
-        if isinstance(eps, float) and eps != self.exploration.value:
-            self.exploration.value = eps
+        if isinstance(eps, float) and eps != self._in_force.get(self.exploration._impl.uuid):
+            self._out.set(self.exploration, "value", eps)
             self._in_force[self.exploration._impl.uuid] = eps

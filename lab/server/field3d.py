@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import viser
@@ -27,6 +28,7 @@ BODY = (55, 55, 60)
 TRAIL = np.array([255, 235, 60], float)
 BILLBOARD_W = 1.6  # m, width of a camera billboard in the scene
 MATERIAL = "toon3"  # cheaper than "standard" in software WebGL
+JPEG_QUALITY = 80  # camera images in the GUI and on the boards: the same quality, so one encoding serves both
 TRAIL_SEGMENTS = 100  # at most this many trail segments are sent (the recent path, subsampled)
 
 # One mesh per colour rather than one node per wall or line: a browser without a GPU (software WebGL) pays
@@ -232,6 +234,7 @@ class FieldScene:
             self.billboards[camname] = Billboard(camname, centre, w, h)
             self.boards[camname] = sc.add_image(f"/boards/{camname}", np.zeros((h_px, w_px, 3), np.uint8),
                                                 render_width=w, render_height=h, format="jpeg",
+                                                jpeg_quality=JPEG_QUALITY,
                                                 wxyz=_BOARD_WXYZ, position=centre, cast_shadow=False,
                                                 receive_shadow=False)
             add(self.boards[camname])
@@ -270,26 +273,31 @@ class FieldScene:
             self.submit(wc.MoveBall(float(p[0]), float(p[1])))
 
     # -- per frame ------------------------------------------------------------------------------------------
-    def update(self, f: Frame, images: dict[str, np.ndarray] | None, target_text: str | None) -> None:
+    def update(self, f: Frame, images: dict[str, np.ndarray] | None, target_text: str | None,
+               out: Any = None, run_on_loop: Callable[[Callable[[], Any]], Any] | None = None) -> None:
+        """One frame into the scene: values go to ``out`` (an :class:`~lab.server.outbox.Outbox`, applied
+        on viser's thread; default: assigned at once), a rebuild runs through ``run_on_loop``."""
+        out = out or _Direct
         if f.session != self.session:
             self.session = f.session
-            self.build(f.scenario)
+            (run_on_loop or _now)(lambda: self.build(f.scenario))
         s = f.last.snapshot
         r = s.robot
         self._heading = r.heading
-        self.robot.position = (r.x, r.y, 0.0)
-        self.robot.wxyz = yaw_quat(r.heading)
+        q = yaw_quat(r.heading)
+        out.set(self.robot, "position", (r.x, r.y, 0.0))
+        out.set(self.robot, "wxyz", q)
         if "robot" not in self.dragging:
-            self.robot_gizmo.position = (r.x, r.y, 0.3)
-            self.robot_gizmo.wxyz = yaw_quat(r.heading)
+            out.set(self.robot_gizmo, "position", (r.x, r.y, 0.3))
+            out.set(self.robot_gizmo, "wxyz", q)
         if self.ball is not None and s.ball is not None:
             rad = s.ball_diameter / 2
             if s.ball_diameter != self._diameter:
                 self._diameter = s.ball_diameter
-                self.ball.radius = rad
-            self.ball.position = (s.ball[0], s.ball[1], rad)
+                out.set(self.ball, "radius", rad)
+            out.set(self.ball, "position", (s.ball[0], s.ball[1], rad))
             if "ball" not in self.dragging:
-                self.ball_gizmo.position = (s.ball[0], s.ball[1], rad)
+                out.set(self.ball_gizmo, "position", (s.ball[0], s.ball[1], rad))
         if len(f.trail) >= 2:
             step = math.ceil((len(f.trail) - 1) / TRAIL_SEGMENTS)
             trail = f.trail[::-1][::step][::-1]  # subsampled, keeping the newest point
@@ -299,13 +307,25 @@ class FieldScene:
             a = np.linspace(0.0, 1.0, len(trail))  # fade from floor colour (old) to bright (new)
             col = (np.array(FLOOR, float)[None] * (1 - a[:, None]) + TRAIL[None] * a[:, None]).astype(np.uint8)
             colors = np.stack([col[:-1], col[1:]], axis=1)
-            self.trail.points = pts
-            self.trail.colors = colors
+            out.set(self.trail, "points", pts)
+            out.set(self.trail, "colors", colors)
         if images:
             for cam, img in images.items():
                 if cam in self.boards:
-                    self.boards[cam].image = img
+                    out.set(self.boards[cam], "image", img)
         if target_text != self._target_text:
             self._target_text = target_text
-            self.target_label.text = target_text or ""
-            self.target_label.visible = bool(target_text)
+            out.set(self.target_label, "text", target_text or "")
+            out.set(self.target_label, "visible", bool(target_text))
+
+
+def _now(fn: Callable[[], Any]) -> Any:
+    return fn()
+
+
+class _Direct:
+    """Values assigned at once (a scene updated on viser's thread without an outbox)."""
+
+    @staticmethod
+    def set(handle: Any, name: str, value: Any) -> None:
+        setattr(handle, name, value)
