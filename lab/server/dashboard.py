@@ -23,6 +23,9 @@ The simulation loop never waits for the dashboard.
 from __future__ import annotations
 
 import asyncio
+import fcntl
+import struct
+import termios
 import threading
 import time
 import traceback
@@ -64,6 +67,7 @@ from lab.world import commands as wc
 
 BUDGET = 0.15  # at most this share of one core for the dashboard's pushes (composing and applying them)
 MIN_RATE_HZ = 2.0  # the lowest rate the dashboard lowers itself to
+PAGE_BACKLOG = 128 * 1024  # bytes waiting for a page beyond which it counts as behind (a ch. 4 push: ~50 kB)
 SPEEDS = {"x0.25": 0.25, "x0.5": 0.5, "real time (30 ms/step)": 1.0, "x2": 2.0, "x4": 4.0, "x10": 10.0,
           "fast": None}
 
@@ -95,6 +99,20 @@ def format_target(target: Mapping[str, tuple[float, float]] | None) -> str:
 
 def default_recording_name() -> str:
     return f"session-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
+
+
+def _unsent(connection: Any) -> int:
+    """Bytes written to a page's websocket that it has not taken yet: asyncio's buffer and the socket's send
+    queue (``TIOCOUTQ``)."""
+    try:
+        transport = connection.transport
+        n = transport.get_write_buffer_size()
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            n += struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.TIOCOUTQ, b"\0\0\0\0"))[0]
+        return n
+    except (AttributeError, OSError, ValueError):  # closing, or not a socket this knows
+        return 0
 
 
 def _on_loop(fn: Callable[[Any], Any]) -> Callable[[Any], Any]:
@@ -535,10 +553,16 @@ class Dashboard:
         return self.server._websock_server._broadcast_buffer  # viser 1.1.1: the messages every page gets
 
     def _pages_behind(self) -> bool:
-        """True when pages are connected and none has yet taken the last message of the previous push (its
-        websocket is still sending older ones): a new push would only wait in the buffer, so drop it."""
-        cursors = list(self._buffer().generator_cursors.values())
-        return bool(cursors) and max(cursors) < self._last_msg
+        """True when pages are connected and every one is behind: it has not yet taken the last message of
+        the previous push from viser's buffer, or more than ``PAGE_BACKLOG`` bytes wait in its socket (the
+        page, or the network, is slower than the pushes). A new push would only queue: drop it."""
+        ws = self.server._websock_server
+        cursors = dict(self._buffer().generator_cursors)
+        conns = dict(ws._live_connections)
+        if not cursors and not conns:
+            return False
+        return all(cursors.get(cid, -1) < self._last_msg or _unsent(conn) > PAGE_BACKLOG
+                   for cid, conn in (conns or dict.fromkeys(cursors)).items())
 
     def _adapt(self, cost: float | None) -> None:
         """Lower the rate when the pushes (CPU seconds each, moving average) would take more than ``BUDGET``
