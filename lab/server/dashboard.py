@@ -251,6 +251,7 @@ class Dashboard:
             self.record_buttons = gui.add_button_group("Recording", ("Start", "Stop"))
             self.record_buttons.on_click(_on_loop(self._on_record_button))
             self.record_info = gui.add_markdown("not recording")
+        server.on_client_connect(lambda _: self.push_soon())
         self.field = FieldScene(server, self.runtime.submit, lambda cam, xy: self._post(self._on_board_click, cam,
                                                                                        xy))
         for h in (self.scenario, self.seed, self.speed, self.exploration, self.diameter, self.friction,
@@ -506,16 +507,25 @@ class Dashboard:
         """Push the runtime's latest frame to every panel (only what changed). From viser's thread (a callback)
         it asks the dashboard's thread to push at once instead."""
         if self._on_viser_thread():
-            self._force = self._force or force
-            self._wake.set()
+            if force:
+                self.push_soon()
+            else:
+                self._wake.set()
             return
         with self._push_lock:
             self._push(force)
+
+    def push_soon(self) -> None:
+        """Ask the dashboard's thread for a full push now (from any thread)."""
+        self._force = True
+        self._wake.set()
 
     def _push(self, force: bool) -> None:
         force = force or self._force
         f = self.runtime.frame
         if f.serial == self._serial and not force:
+            return
+        if not force and not self.server.get_clients():  # nobody looks: a page that connects gets a push
             return
         if not force and self._pages_behind():
             self.dropped += 1

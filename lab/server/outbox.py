@@ -31,12 +31,14 @@ from typing import Any
 import numpy as np
 
 _ARRAY_DTYPES = {np.float16: np.float16, np.float32: np.float32, np.float64: np.float64}
-PNG_COMPRESSION = 1  # zlib level of the PNG pictures (viser's default 3: several times slower, about as small)
+# PNG pictures (plots): zlib level 1 and no row filter. Measured on the ch. 4 pictures (OpenCV 5.1): a 320x240
+# image space 0.5 ms instead of 2.9 ms with viser's default (level 3, adaptive filters), 5.3 kB instead of 3.4 kB.
+PNG_LEVEL = 1
 
 
 def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int | None) -> bytes:
     """An RGB(A) picture as JPEG or PNG bytes, as viser's ``_encode_image_binary`` makes them (OpenCV,
-    which encodes out of the interpreter lock), with a faster PNG level."""
+    which encodes out of the interpreter lock), with faster PNG settings (``PNG_LEVEL``, no row filter)."""
     import cv2
     from viser._assignable_props_api import colors_to_uint8
 
@@ -45,7 +47,8 @@ def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int | None) -> bytes
         img = img[:, :, None].repeat(3, axis=2)
     bgr = cv2.cvtColor(img, cv2.COLOR_RGBA2BGRA if img.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
     if fmt == "png":
-        ok, data = cv2.imencode(".png", bgr, [int(cv2.IMWRITE_PNG_COMPRESSION), PNG_COMPRESSION])
+        ok, data = cv2.imencode(".png", bgr, [int(cv2.IMWRITE_PNG_COMPRESSION), PNG_LEVEL,
+                                              int(cv2.IMWRITE_PNG_FILTER), int(cv2.IMWRITE_PNG_FILTER_NONE)])
     else:
         ok, data = cv2.imencode(".jpeg", bgr, [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality or 75)])
     if not ok:
