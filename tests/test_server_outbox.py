@@ -210,9 +210,9 @@ def test_the_dashboard_lowers_its_rate_when_pushes_cost_too_much_and_says_so(lab
     try:
         d._cost_avg = None
         for _ in range(20):
-            d._adapt(0.05)  # 50 ms of CPU per push: 15 % of a core allows 3 pushes a second
-        assert d.rate_hz == pytest.approx(dash.BUDGET / 0.05, rel=0.05)
-        assert "page updates at 3 Hz, lowered from 15 Hz" in d._rate_note()
+            d._adapt(0.02)  # 20 ms of CPU per push: 10 % of a core allows 5 pushes a second
+        assert d.rate_hz == pytest.approx(dash.BUDGET / 0.02, rel=0.05) and d.rate_hz < 0.5 * d.max_rate_hz
+        assert f"page updates at {dash.BUDGET / 0.02:.0f} Hz, lowered from 15 Hz" in d._rate_note()
         for _ in range(60):
             d._adapt(0.001)  # cheap again: back up to the rate asked for
         assert d.rate_hz == d.max_rate_hz and d._rate_note() == ""

@@ -65,7 +65,8 @@ from lab.server.outbox import Outbox, ViewContext, ViewGui
 from lab.server.views import view_for
 from lab.world import commands as wc
 
-BUDGET = 0.15  # at most this share of one core for the dashboard's pushes (composing and applying them)
+BUDGET = 0.10  # at most this share of one core for the dashboard's pushes (composing and applying them; viser's
+# sending them comes on top): the loop keeps >= 85 % of its core (issue 23)
 MIN_RATE_HZ = 2.0  # the lowest rate the dashboard lowers itself to
 PAGE_BACKLOG = 128 * 1024  # bytes waiting for a page beyond which it counts as behind (a ch. 4 push: ~50 kB)
 SPEEDS = {"x0.25": 0.25, "x0.5": 0.5, "real time (30 ms/step)": 1.0, "x2": 2.0, "x4": 4.0, "x10": 10.0,
