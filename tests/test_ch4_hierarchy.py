@@ -284,3 +284,38 @@ def test_with_commit_a_higher_module_keeps_control_while_the_action_it_commanded
         h.clocks[1].seg = Segment(np.array([1]), np.ones(1), dominant=1)  # that action ended
         d = s.decide(h)
         assert d.active == (0, None) and [(e.layer, e.activated) for e in d.chain] == [(0, True)]
+
+
+def test_with_able_commands_a_higher_module_commands_only_a_lower_module_that_can_handle():
+    """Issue 22: a higher action is read as the region the robot moved into, so one transition ever seen
+    from a region into the goal's makes the goal module a*'s choice there, at any distance. With
+    ``able_commands`` the higher module's eq. 4.2 policy is restricted to lower modules whose g at the
+    situation reaches the threshold (4.2.6's "can handle"), the dominant one left out."""
+    h = stub_hierarchy()
+    up = h.layers[1]
+    up.Q[0, 2] = [0.9, 0.64, 0.0]  # "into module 0's region" is the best action seen from module 2's
+    up.refresh()
+    p = Contribution.one(2)
+    g = np.array([0.02, 0.6, 0.9])  # bottom module 0 cannot handle it (0.02), module 1 can
+    j, a_star = TaskStrategy.command(up, 0, p, g)
+    assert j == 0 and np.argmax(a_star) == 0  # the rule without: the goal module, at g 0.02
+    j, a_star = TaskStrategy.command(up, 0, p, g, able=g >= 0.3)
+    assert j == 1 and np.argmax(a_star) == 0  # a* itself (what the layer shows) is unchanged
+    j, _ = TaskStrategy.command(up, 0, p, np.array([0.02, 0.1, 0.9]), able=np.array([False, False, True]))
+    assert j == 0  # only the dominant one can handle it: the rule without
+
+
+def test_able_commands_through_the_strategy():
+    h = stub_hierarchy()
+    bottom, up = h.layers
+    bottom.Q[1, 4] = [0.36, 0.4]  # bottom module 1 can handle state 4 (g 0.4); module 0 cannot (0.0625)
+    bottom.refresh()
+    up.Q[0, 2] = [0.9, 0.64, 0.0]
+    up.refresh()
+    for able, lower in ((False, 0), (True, 1)):
+        s = TaskStrategy(P.handle_threshold, able_commands=able)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.active == (lower, 0) and d.command == (1, 0)

@@ -131,6 +131,9 @@ class ModulesConfig:
     commit: bool = param(True, "4.2.6: a higher module in control of the task keeps it while the action it "
                          "commanded runs (the search for a module that can handle is redone when it ends); "
                          "false: at every step.")
+    able_commands: bool = param(False, "4.2.6 applied to commands: a higher module activates only lower modules "
+                                "that can handle the situation (goal state activation >= handle_threshold), "
+                                "by its eq. 4.2 policy restricted to them; false: any lower module.")
 
     def hierarchy_params(self) -> HierarchyParams:
         common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
@@ -197,7 +200,8 @@ class Ch4Agent:
         self.space = bottom_space(cfg)
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
-        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit,
+                                     able_commands=cfg.able_commands)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring

@@ -120,8 +120,9 @@ class TaskStrategy:
     """
 
     def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
-                 strict: bool = False):
+                 strict: bool = False, able_commands: bool = False):
         self.threshold = threshold
+        self.able_commands = able_commands  # a higher module commands only lower modules that can handle
         self.strict = strict  # a chain of command that ends at an unable module does not handle the situation
         self.commit = commit  # a higher module in control keeps it while the action it commanded runs
         self.stall = stall  # steps without progress after which the active bottom module is unable (0: never)
@@ -207,20 +208,33 @@ class TaskStrategy:
     @staticmethod
     def command(layer: Layer, m: int, p: Contribution, g_lower: np.ndarray,
                 unable: np.ndarray | None = None, dominant: np.ndarray | None = None,
-                fallback: int | None = None) -> tuple[int, np.ndarray]:
+                fallback: int | None = None, able: np.ndarray | None = None) -> tuple[int, np.ndarray]:
         """Module m of a higher layer at its state p: its behavior activation a* of the lower modules
         (eq. 4.2) and the one lower module (action index) it activates -- the largest component of a* other
         than the dominant lower module (the region the robot is in: activating it is no "motion to a close
         region", Fig. 5.2) and other than lower modules found ``unable`` (a boolean mask, see :meth:`decide`),
         or m's own goal module if a* names no other. ``g_lower`` are the lower activations in the layer's
         action order; ``dominant`` (action indices), if given, replaces their argmax -- one per input of a
-        layer on several lower layers; ``fallback`` is the action of m's goal (default: its goal index)."""
+        layer on several lower layers; ``fallback`` is the action of m's goal (default: its goal index).
+
+        ``able`` (a boolean mask over the actions: the lower modules that can handle the situation, their g
+        at least the strategy's threshold), if given: m activates one of those -- the largest component of
+        its eq. 4.2 policy restricted to them (other than the dominant and unable ones) -- and the rule above
+        applies only when none is left. Why (issue 22): a higher layer's action is read from its transitions
+        as the lower module whose region the robot moved into, so any transition ever seen from a region
+        into the goal's region makes "the goal module" the best action there, however far its goal is; on a
+        world variant the robots then handed control from the layer-1 task module back to the target's own
+        bottom module at g 0.002-0.02, whose greedy action at such values is noise (they stopped 2 m short)."""
         a_star = layer.policy(m, p)
         pick = a_star.copy()
         if g_lower.size == layer.n_actions and g_lower.size:
-            pick[[int(np.argmax(g_lower))] if dominant is None else dominant] = 0.0
+            out = np.zeros(pick.size, bool)
+            out[[int(np.argmax(g_lower))] if dominant is None else dominant] = True
             if unable is not None and unable.size == pick.size:
-                pick[unable] = 0.0
+                out |= unable
+            pick[out] = 0.0
+            if able is not None and able.size == pick.size and (able & ~out).any():
+                pick = layer.policy(m, p, able & ~out)
         j = int(np.argmax(pick)) if pick.max() > 0 else int(layer.goals[m] if fallback is None else fallback)
         return j, a_star
 
@@ -329,7 +343,8 @@ class TaskStrategy:
                     break
                 g_lower, dominant, unable = self._inputs_g(h, k)
                 fallback = None if spec.compose == "single" else self._goal_action(h, k, m)
-                choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback)
+                can = g_lower >= self.threshold if self.able_commands else None
+                choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback, can)
                 if int(layer.goal_part[m]) >= 0 and layer.at_goal(np.array([_nearest(p)]))[m, 0]:
                     choice = fallback  # at a marginal goal (5.5.1): its input's task module finishes the task
                 seg = h.clocks[k].seg

@@ -256,9 +256,10 @@ class Layer:
         g[self.at_goal(idx)] = 1.0
         return g
 
-    def policy(self, m: int, s: Contribution) -> np.ndarray:
+    def policy(self, m: int, s: Contribution, allowed: np.ndarray | None = None) -> np.ndarray:
         """Module m's optimal action contribution at s (eq. 4.2) -> (A,), with its own goal state left out
-        of the sum over representative states (renormalised) unless s is all at the goal.
+        of the sum over representative states (renormalised) unless s is all at the goal. ``allowed`` (a
+        boolean mask over the actions, at least one true) restricts the argmax of eq. 4.2 to those actions.
 
         Our choice: the task of a module ends at its goal (the transition there is terminal), so the greedy
         action *at* the goal state says how to come back after leaving it, not how to arrive. Mixed in while
@@ -267,7 +268,12 @@ class Layer:
         keep = ~self.at_goal(s.idx)[m]
         if keep.any() and not keep.all():
             s = Contribution(s.idx[keep], s.w[keep] / s.w[keep].sum())
-        return cq.optimal_action(self.Q[m:m + 1], s)[0]
+        if allowed is None:
+            return cq.optimal_action(self.Q[m:m + 1], s)[0]
+        q = np.where(allowed[None, :], self.Q[m, s.idx], -np.inf)
+        out = np.zeros(self.n_actions)
+        np.add.at(out, q.argmax(axis=1), s.w)
+        return out
 
     def q_at(self, m: int, s: Contribution) -> float:
         """Module m's max Q at s (eq. 4.3)."""
