@@ -319,3 +319,26 @@ def test_able_commands_through_the_strategy():
         d = s.decide(h)
         assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
         assert d.active == (lower, 0) and d.command == (1, 0)
+
+
+def test_with_escalate_unable_a_higher_module_left_with_unable_commands_cannot_handle():
+    """Issue 22: the stall rule found every lower module the layer-1 module would activate unable (its a*
+    components and its own goal module); without ``escalate_unable`` it activates its unable goal module
+    again and is said to handle the situation; with it, it cannot, and the search goes on (here there is no
+    layer above: the top's module is activated anyway, as a fallback, ``able`` false)."""
+    h = stub_hierarchy()
+    for esc, able in ((False, True), (True, False)):
+        s = TaskStrategy(P.handle_threshold, escalate_unable=esc)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        s._region = 2  # the robot is in bottom module 2's region, where modules 0 and 1 were found unable
+        s.unable = {0: {0, 1}}
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.able is able and d.active[0] == 0
+    s = TaskStrategy(P.handle_threshold, escalate_unable=True)
+    s.target = Contribution.one(0)
+    s._region = 2
+    s.unable = {0: {0}}  # module 1 is left to activate: layer 1 can handle it
+    d = s.decide(h)
+    assert d.able and d.active == (1, 0)

@@ -120,8 +120,9 @@ class TaskStrategy:
     """
 
     def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
-                 strict: bool = False, able_commands: bool = False):
+                 strict: bool = False, able_commands: bool = False, escalate_unable: bool = False):
         self.threshold = threshold
+        self.escalate_unable = escalate_unable  # a higher module left with only unable commands cannot handle
         self.able_commands = able_commands  # a higher module commands only lower modules that can handle
         self.strict = strict  # a chain of command that ends at an unable module does not handle the situation
         self.commit = commit  # a higher module in control keeps it while the action it commanded runs
@@ -277,6 +278,37 @@ class TaskStrategy:
             off += gi.size
         return g, np.array(dom, np.int64), unable
 
+    def _can_command(self, h: LayerGraph, k: int) -> bool:
+        """With ``able_commands``: whether a lower module of layer k other than the dominant and the unable
+        ones can handle the situation (g >= threshold) -- else a module of layer k has no one to activate
+        and cannot handle it either, and the search of 4.2.6 goes on to the layer above ("If the learning
+        module module_g^1 cannot deal with the current situation, the system does same way at upper
+        layer")."""
+        g, dominant, unable = self._inputs_g(h, k)
+        if not g.size:
+            return False
+        out = unable.copy()
+        out[[int(np.argmax(g))] if dominant is None else dominant] = True
+        return bool(((g >= self.threshold) & ~out).any())
+
+    def _has_command(self, h: LayerGraph, k: int, m: int) -> bool:
+        """With ``escalate_unable``: whether module m of layer k has a lower module to activate that was not
+        found unable -- a component of its a* other than the dominant one, or else its goal module (see
+        :meth:`command`). If not, it cannot handle the situation, and the search of 4.2.6 goes on to the
+        layer above; without this, it re-activated its unable goal module every ``stall_steps`` (issue 22:
+        robots backed into a wall under the target's own module at g 0.003 for 500 steps)."""
+        p = h.state[k]
+        g, dominant, unable = self._inputs_g(h, k)
+        if p is None or not g.size:
+            return True
+        a = h.layers[k].policy(m, p)
+        out = unable.copy()
+        out[[int(np.argmax(g))] if dominant is None else dominant] = True
+        if (a[~out] > 0).any():
+            return True
+        goal = int(h.layers[k].goals[m]) if h.specs[k].compose == "single" else self._goal_action(h, k, m)
+        return not unable[goal]
+
     def _goal_action(self, h: LayerGraph, k: int, m: int) -> int:
         """The action index of module m's goal among layer k's lower modules (when a* names no other)."""
         spec, layer = h.specs[k], h.layers[k]
@@ -312,6 +344,10 @@ class TaskStrategy:
             m = held[1] if held is not None and k == held[0] else self.nearest(layer, t)
             q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
             ok = q >= self.threshold and int(layer.ids[m]) not in self.unable.get(k, ())
+            if ok and self.able_commands and not h.is_bottom(k) and not self._can_command(h, k):
+                ok = False  # no lower module it may activate can handle the situation: it cannot either
+            if ok and self.escalate_unable and not h.is_bottom(k) and not self._has_command(h, k, m):
+                ok = False  # every lower module it would activate was found unable: it cannot either
             if held is not None:  # the module in control of a running higher action keeps it
                 ok = k == held[0]
             cand.append(m)
