@@ -284,3 +284,61 @@ def test_with_commit_a_higher_module_keeps_control_while_the_action_it_commanded
         h.clocks[1].seg = Segment(np.array([1]), np.ones(1), dominant=1)  # that action ended
         d = s.decide(h)
         assert d.active == (0, None) and [(e.layer, e.activated) for e in d.chain] == [(0, True)]
+
+
+def test_with_able_commands_a_higher_module_commands_only_a_lower_module_that_can_handle():
+    """Issue 22: a higher action is read as the region the robot moved into, so one transition ever seen
+    from a region into the goal's makes the goal module a*'s choice there, at any distance. With
+    ``able_commands`` the higher module's eq. 4.2 policy is restricted to lower modules whose g at the
+    situation reaches the threshold (4.2.6's "can handle"), the dominant one left out."""
+    h = stub_hierarchy()
+    up = h.layers[1]
+    up.Q[0, 2] = [0.9, 0.64, 0.0]  # "into module 0's region" is the best action seen from module 2's
+    up.refresh()
+    p = Contribution.one(2)
+    g = np.array([0.02, 0.6, 0.9])  # bottom module 0 cannot handle it (0.02), module 1 can
+    j, a_star = TaskStrategy.command(up, 0, p, g)
+    assert j == 0 and np.argmax(a_star) == 0  # the rule without: the goal module, at g 0.02
+    j, a_star = TaskStrategy.command(up, 0, p, g, able=g >= 0.3)
+    assert j == 1 and np.argmax(a_star) == 0  # a* itself (what the layer shows) is unchanged
+    j, _ = TaskStrategy.command(up, 0, p, np.array([0.02, 0.1, 0.9]), able=np.array([False, False, True]))
+    assert j == 0  # only the dominant one can handle it: the rule without
+
+
+def test_able_commands_through_the_strategy():
+    h = stub_hierarchy()
+    bottom, up = h.layers
+    bottom.Q[1, 4] = [0.36, 0.4]  # bottom module 1 can handle state 4 (g 0.4); module 0 cannot (0.0625)
+    bottom.refresh()
+    up.Q[0, 2] = [0.9, 0.64, 0.0]
+    up.refresh()
+    for able, lower in ((False, 0), (True, 1)):
+        s = TaskStrategy(P.handle_threshold, able_commands=able)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.active == (lower, 0) and d.command == (1, 0)
+
+
+def test_with_escalate_unable_a_higher_module_left_with_unable_commands_cannot_handle():
+    """Issue 22: the stall rule found every lower module the layer-1 module would activate unable (its a*
+    components and its own goal module); without ``escalate_unable`` it activates its unable goal module
+    again and is said to handle the situation; with it, it cannot, and the search goes on (here there is no
+    layer above: the top's module is activated anyway, as a fallback, ``able`` false)."""
+    h = stub_hierarchy()
+    for esc, able in ((False, True), (True, False)):
+        s = TaskStrategy(P.handle_threshold, escalate_unable=esc)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        s._region = 2  # the robot is in bottom module 2's region, where modules 0 and 1 were found unable
+        s.unable = {0: {0, 1}}
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.able is able and d.active[0] == 0
+    s = TaskStrategy(P.handle_threshold, escalate_unable=True)
+    s.target = Contribution.one(0)
+    s._region = 2
+    s.unable = {0: {0}}  # module 1 is left to activate: layer 1 can handle it
+    d = s.decide(h)
+    assert d.able and d.active == (1, 0)

@@ -120,8 +120,10 @@ class TaskStrategy:
     """
 
     def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
-                 strict: bool = False):
+                 strict: bool = False, able_commands: bool = False, escalate_unable: bool = False):
         self.threshold = threshold
+        self.escalate_unable = escalate_unable  # a higher module left with only unable commands cannot handle
+        self.able_commands = able_commands  # a higher module commands only lower modules that can handle
         self.strict = strict  # a chain of command that ends at an unable module does not handle the situation
         self.commit = commit  # a higher module in control keeps it while the action it commanded runs
         self.stall = stall  # steps without progress after which the active bottom module is unable (0: never)
@@ -207,20 +209,33 @@ class TaskStrategy:
     @staticmethod
     def command(layer: Layer, m: int, p: Contribution, g_lower: np.ndarray,
                 unable: np.ndarray | None = None, dominant: np.ndarray | None = None,
-                fallback: int | None = None) -> tuple[int, np.ndarray]:
+                fallback: int | None = None, able: np.ndarray | None = None) -> tuple[int, np.ndarray]:
         """Module m of a higher layer at its state p: its behavior activation a* of the lower modules
         (eq. 4.2) and the one lower module (action index) it activates -- the largest component of a* other
         than the dominant lower module (the region the robot is in: activating it is no "motion to a close
         region", Fig. 5.2) and other than lower modules found ``unable`` (a boolean mask, see :meth:`decide`),
         or m's own goal module if a* names no other. ``g_lower`` are the lower activations in the layer's
         action order; ``dominant`` (action indices), if given, replaces their argmax -- one per input of a
-        layer on several lower layers; ``fallback`` is the action of m's goal (default: its goal index)."""
+        layer on several lower layers; ``fallback`` is the action of m's goal (default: its goal index).
+
+        ``able`` (a boolean mask over the actions: the lower modules that can handle the situation, their g
+        at least the strategy's threshold), if given: m activates one of those -- the largest component of
+        its eq. 4.2 policy restricted to them (other than the dominant and unable ones) -- and the rule above
+        applies only when none is left. Why (issue 22): a higher layer's action is read from its transitions
+        as the lower module whose region the robot moved into, so any transition ever seen from a region
+        into the goal's region makes "the goal module" the best action there, however far its goal is; on a
+        world variant the robots then handed control from the layer-1 task module back to the target's own
+        bottom module at g 0.002-0.02, whose greedy action at such values is noise (they stopped 2 m short)."""
         a_star = layer.policy(m, p)
         pick = a_star.copy()
         if g_lower.size == layer.n_actions and g_lower.size:
-            pick[[int(np.argmax(g_lower))] if dominant is None else dominant] = 0.0
+            out = np.zeros(pick.size, bool)
+            out[[int(np.argmax(g_lower))] if dominant is None else dominant] = True
             if unable is not None and unable.size == pick.size:
-                pick[unable] = 0.0
+                out |= unable
+            pick[out] = 0.0
+            if able is not None and able.size == pick.size and (able & ~out).any():
+                pick = layer.policy(m, p, able & ~out)
         j = int(np.argmax(pick)) if pick.max() > 0 else int(layer.goals[m] if fallback is None else fallback)
         return j, a_star
 
@@ -263,6 +278,37 @@ class TaskStrategy:
             off += gi.size
         return g, np.array(dom, np.int64), unable
 
+    def _can_command(self, h: LayerGraph, k: int) -> bool:
+        """With ``able_commands``: whether a lower module of layer k other than the dominant and the unable
+        ones can handle the situation (g >= threshold) -- else a module of layer k has no one to activate
+        and cannot handle it either, and the search of 4.2.6 goes on to the layer above ("If the learning
+        module module_g^1 cannot deal with the current situation, the system does same way at upper
+        layer")."""
+        g, dominant, unable = self._inputs_g(h, k)
+        if not g.size:
+            return False
+        out = unable.copy()
+        out[[int(np.argmax(g))] if dominant is None else dominant] = True
+        return bool(((g >= self.threshold) & ~out).any())
+
+    def _has_command(self, h: LayerGraph, k: int, m: int) -> bool:
+        """With ``escalate_unable``: whether module m of layer k has a lower module to activate that was not
+        found unable -- a component of its a* other than the dominant one, or else its goal module (see
+        :meth:`command`). If not, it cannot handle the situation, and the search of 4.2.6 goes on to the
+        layer above; without this, it re-activated its unable goal module every ``stall_steps`` (issue 22:
+        robots backed into a wall under the target's own module at g 0.003 for 500 steps)."""
+        p = h.state[k]
+        g, dominant, unable = self._inputs_g(h, k)
+        if p is None or not g.size:
+            return True
+        a = h.layers[k].policy(m, p)
+        out = unable.copy()
+        out[[int(np.argmax(g))] if dominant is None else dominant] = True
+        if (a[~out] > 0).any():
+            return True
+        goal = int(h.layers[k].goals[m]) if h.specs[k].compose == "single" else self._goal_action(h, k, m)
+        return not unable[goal]
+
     def _goal_action(self, h: LayerGraph, k: int, m: int) -> int:
         """The action index of module m's goal among layer k's lower modules (when a* names no other)."""
         spec, layer = h.specs[k], h.layers[k]
@@ -298,6 +344,10 @@ class TaskStrategy:
             m = held[1] if held is not None and k == held[0] else self.nearest(layer, t)
             q = float(h.g[k][m]) if h.g[k].size == layer.n_modules else 0.0
             ok = q >= self.threshold and int(layer.ids[m]) not in self.unable.get(k, ())
+            if ok and self.able_commands and not h.is_bottom(k) and not self._can_command(h, k):
+                ok = False  # no lower module it may activate can handle the situation: it cannot either
+            if ok and self.escalate_unable and not h.is_bottom(k) and not self._has_command(h, k, m):
+                ok = False  # every lower module it would activate was found unable: it cannot either
             if held is not None:  # the module in control of a running higher action keeps it
                 ok = k == held[0]
             cand.append(m)
@@ -329,7 +379,8 @@ class TaskStrategy:
                     break
                 g_lower, dominant, unable = self._inputs_g(h, k)
                 fallback = None if spec.compose == "single" else self._goal_action(h, k, m)
-                choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback)
+                can = g_lower >= self.threshold if self.able_commands else None
+                choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback, can)
                 if int(layer.goal_part[m]) >= 0 and layer.at_goal(np.array([_nearest(p)]))[m, 0]:
                     choice = fallback  # at a marginal goal (5.5.1): its input's task module finishes the task
                 seg = h.clocks[k].seg
