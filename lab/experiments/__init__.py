@@ -23,6 +23,7 @@ KINDS: dict[str, str] = {
     "ch4": "lab.experiments.ch4",
     "ch5-navigate": "lab.experiments.ch5",
     "ch5-shoot": "lab.experiments.ch5_shoot",
+    "ch5-robot": "lab.experiments.ch5_robot",
     "baselines": "lab.experiments.baselines",
 }
 

@@ -114,8 +114,10 @@ class GraphConfig:
 class Ch5Config(ModulesConfig):
     """[learner]: the layer graph's modules (4.2, 5.2-5.4), the monolithic learner (5.5.1) and the handover."""
 
-    grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on each image (5.5.1: 9 x 9).",
-                                  lo=2, hi=64)
+    grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the perspective image (5.5.1: 9 x 9; "
+                                  "5.6.1: 11 x 21).", lo=2, hi=64)
+    omni_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the omnidirectional image "
+                                       "(5.6.1: 15 x 15).", lo=2, hi=64)
     lost_states: bool = param(True, "Add the 'lost into the left / right' states to each image space "
                               "(5.5.1: 9 x 9 + 2 = 83).")
     window: int = param(100, "Control steps over which the policy-following rate is taken (5.5.2: 100).",
@@ -208,7 +210,8 @@ def image_spaces(specs: Sequence[LayerSpec], cfg: Ch5Config) -> dict[int, ImageS
     for k, s in enumerate(specs):
         if s.bottom:
             cam, obj = s.space.split("/")
-            out[k] = ImageSpace(cam, obj, cfg.grid[0], cfg.grid[1], lost_states=cfg.lost_states)
+            nx, ny = cfg.omni_grid if cam == "omni" else cfg.grid
+            out[k] = ImageSpace(cam, obj, nx, ny, lost_states=cfg.lost_states)
     return out
 
 
@@ -546,6 +549,8 @@ class Ch5Agent:
         self.events: deque[str] = deque(maxlen=50)
         self.new_events: list[ModuleEvent | str] = []
         self._spaces: dict[str, ImageSpace] | None = None
+        self.walk = None  # a random walk (lab.learn.ch4.GridWalk) that drives instead of the learners (5.6.2)
+        self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
 
     # -- tasks ---------------------------------------------------------------------------------------------
     @property
@@ -619,11 +624,15 @@ class Ch5Agent:
             self.events.append(f"step {self.step_count}: {self.describe(e)}")
         task = self.task
         torques = None
+        if self.walk is not None:  # the learning stage of 5.6.2: random motion, the learners only learn
+            torques = self.walk.act()
         for name, lr in self.learners.items():
+            if self.walk is not None:
+                break
             action, able = lr.decide(task.name)
             self.learned_now[name] = able
             self.following[name].add(able)
-            if name == self.driver and able and action is not None:
+            if name == self.driver and (able or not self.handover) and action is not None:
                 if not (self.epsilon > 0 and self.rng.random() < self.epsilon):
                     torques = np.clip(action @ self.torques, -1.0, 1.0)
                 else:

@@ -233,11 +233,16 @@ class TaskStrategy:
         L = len(h.layers)
         if len(spaces) == 1:
             path = [next(iter(spaces))]
-        else:
-            have = [k for k in range(L) if spaces <= h.spaces_below(k)]
+        else:  # 5.4, second procedure, step 2: every layer that contains all the target's spaces
+            have = sorted((k for k in range(L) if spaces <= h.spaces_below(k)), key=lambda k: (h.level(k), k))
             if not have:
                 return []
-            path = [min(have, key=lambda k: (h.level(k), k))]
+            path = have[:1]
+            for k in have[1:]:  # Fig. 5.18: "ball x goal" (level 3) does not read "ball pers. x goal pers."
+                if k not in h.uppers(path[-1]):
+                    path.append(k)
+                else:
+                    break
         while True:
             ups = h.uppers(path[-1])
             if not ups:
@@ -305,7 +310,12 @@ class TaskStrategy:
             if ok:
                 handled = n
                 break
-            t = h.target_above(k, m, path[n + 1]) if n + 1 < len(path) else None
+            if n + 1 >= len(path):
+                t = None
+            elif k in h.specs[path[n + 1]].inputs:  # 4.2.6: the state that is module m there
+                t = h.target_above(k, m, path[n + 1])
+            else:  # 5.4 step 4 on a layer of the list that does not read this one
+                t = h.target_in(path[n + 1], self.targets, self.nearest)
         able = handled is not None and (held is None or self._hold_able)  # a fallback's hold is no handling
         if handled is None and cand:
             handled = len(cand) - 1
