@@ -132,7 +132,9 @@ def test_procedure_2_starts_at_the_lowest_layer_holding_all_the_target_spaces():
     g = five_layer_graph()
     s = TaskStrategy(0.3)
     s.targets = {0: Contribution.one(0), 2: Contribution.one(5)}
-    assert s.path(g) == [3]  # the lowest layer holding both: ball p x goal p (level 1), not ball x goal (2)
+    # the lowest layer holding both first: ball p x goal p (level 1); then the higher layer of the list (step 2:
+    # every layer holding both), ball x goal (level 2), though it does not read ball p x goal p (Fig. 5.21)
+    assert s.path(g) == [3, 5]
     s.targets = {1: Contribution.one(0), 2: Contribution.one(5)}
     assert s.path(g) == [5]
     s.targets = {0: Contribution.one(0), 1: Contribution.one(0)}

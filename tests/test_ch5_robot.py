@@ -1,0 +1,155 @@
+"""Chapter 5.6: the real robot's hierarchy (Fig. 5.18), Tables 5.1 and 5.2, the strategy of 5.4 escalating from
+"ball pers. x goal pers." to "ball x goal" (Fig. 5.21), and a short seeded end-to-end run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from test_ch5_graph import P, _event, chain_values, situate
+
+from lab.config import load_scenario
+from lab.experiments.ch5_robot import monolithic_spaces, table_5_1, table_5_2
+from lab.learn.cq import Contribution
+from lab.learn.graph import LayerGraph, LayerSpec
+from lab.learn.hierarchy import TaskStrategy
+from lab.learn.spaces import STRIDE
+
+
+def small_graph() -> LayerGraph:
+    """Two bottoms (5 and 4 states, 3 actions), a complementary and a multiplicative layer on them."""
+    specs = [LayerSpec("a", space="perspective/ball"), LayerSpec("b", space="omni/ball"),
+             LayerSpec("a+b", (0, 1), "complementary"), LayerSpec("a x b", (0, 1), "multiplicative")]
+    g = LayerGraph(specs, [5, 4], 3, P)
+    for b, goals in ((0, (0, 4)), (1, (0, 2, 3))):
+        for goal in goals:
+            g._changed(g.layers[b].add(goal))
+    g._changed(g.layers[2].add(0))
+    g._changed(g.layers[3].add(0))
+    g._changed(g.layers[3].add(5))
+    return g
+
+
+def test_table_5_1_from_the_live_arrays_of_a_small_graph():
+    t = table_5_1(small_graph())
+    rows = [(r["layer"], r["level"], r["states"], r["actions"], r["q_table_size"], r["modules"], r["memory"])
+            for r in t["rows"]]
+    assert rows == [
+        ("a", 1, 5, 3, 15, 2, 30),  # 5 states x 3 actions, 2 modules
+        ("b", 1, 4, 3, 12, 3, 36),
+        ("a+b", 2, 2 + 3, 2 + 3, 25, 1, 25),  # 5.3.2: n + m states and actions
+        ("a x b", 2, 2 * 3, 2 + 3, 30, 2, 60),  # 5.3.1: n x m states, n + m actions
+    ]
+    assert t["total"] == {"modules": 8, "memory": 30 + 36 + 25 + 60}
+
+
+def test_table_5_1_follows_the_arrays_when_a_module_goes():
+    g = small_graph()
+    ev = g.layers[1].delete(2)
+    g._changed(ev)
+    t = table_5_1(g)
+    by = {r["layer"]: r for r in t["rows"]}
+    assert by["b"]["modules"] == 2 and by["a+b"]["states"] == 4 and by["a x b"]["states"] == 4
+    assert t["total"]["memory"] == sum(layer.Q.size for layer in g.layers)
+
+
+def test_table_5_2_by_the_thesis_rule_gives_its_numbers():
+    t = table_5_2({"ball": [231, 225], "goal": [231, 225]}, 25)
+    first = t["rows"][0]
+    assert first["states"] == 207936 and first["q_table_size"] == 5198400  # Table 5.2, level 1
+    assert first["modules"] == 20794 and 1e11 <= first["memory"] < 2e11  # "10^4" modules, "10^11" memory
+    second = t["rows"][1]
+    assert second["states"] == second["actions"] == 20794 and second["modules"] == 2079  # 10^4, 10^4, 10^3
+    assert t["rows"][-1]["modules"] == 1
+    assert t["total"]["memory"] >= 1e4 * 2465073  # the issue's ratio against Table 5.1's total
+
+
+def test_the_graph_of_fig_5_18_loads_with_the_thesis_sizes():
+    from lab.learn.ch5 import image_spaces
+
+    sc = load_scenario("ch5-robot")
+    specs = sc.graph.specs()
+    assert [s.compose for s in specs] == ["single"] * 4 + ["complementary", "complementary", "multiplicative",
+                                                         "single", "single", "multiplicative"]
+    sizes = {sp.key: sp.n for sp in image_spaces(specs, sc.learner).values()}
+    assert sizes == {"perspective/ball": 231, "omni/ball": 225, "perspective/goal": 231, "omni/goal": 225}
+    assert sc.learner.torque_grid ** 2 == 25
+    names = [s.name for s in specs]
+    assert [names[i] for i in specs[names.index("ball x goal")].inputs] == ["ball pers.+omni.", "goal pers.+omni."]
+    g = LayerGraph(specs, [231, 225, 231, 225], 25, P)
+    assert monolithic_spaces(g) == {"ball": [231, 225], "goal": [231, 225]}
+
+
+def fig_5_18_stub() -> LayerGraph:
+    """Fig. 5.18's first three levels on chains of 6 states (modules at both ends of each bottom layer)."""
+    specs = [LayerSpec("ball pers.", space="perspective/ball"), LayerSpec("ball omni.", space="omni/ball"),
+             LayerSpec("goal pers.", space="perspective/goal"), LayerSpec("goal omni.", space="omni/goal"),
+             LayerSpec("ball p+o", (0, 1), "complementary"), LayerSpec("goal p+o", (2, 3), "complementary"),
+             LayerSpec("ball p x goal p", (0, 2), "multiplicative"), LayerSpec("ball x goal", (4, 5), "multiplicative")]
+    g = LayerGraph(specs, [6, 6, 6, 6], 2, P)
+    for b in range(4):
+        chain_values(g.layers[b], (0, 5), 6)
+        for m in range(2):
+            g._changed(_event(g, b, m))
+    for k, part in ((4, 0), (5, 0)):  # each complementary layer: modules at its pers. layer's two modules
+        lay = g.layers[k]
+        for mid in (0, 1):
+            g._changed(lay.add(int(np.searchsorted(lay.state_keys, part * STRIDE + mid))))
+        lay.Q[:] = 0.4
+        lay.refresh()
+    return g
+
+
+def test_a_target_in_two_spaces_escalates_from_pers_x_pers_to_ball_x_goal():
+    """Fig. 5.21: the ball pers. x goal pers. module cannot handle the situation (both objects out of the
+    perspective image); the ball x goal module at level 3 can, and commands a complementary layer's module,
+    which commands a bottom module."""
+    g = fig_5_18_stub()
+    low = g.layers[6]  # ball p x goal p: its module at (ball pers. module 0, goal pers. module 0), no values
+    low.add(int(np.searchsorted(low.state_keys, 0 * STRIDE + 0)))
+    up = g.layers[7]  # ball x goal: its module at (ball p+o module 0, goal p+o module 0)
+    up.add(int(np.searchsorted(up.state_keys, 0 * STRIDE + 0)))
+    gl = g.layers[5]
+    gl.Q[0, :, int(np.searchsorted(gl.action_keys, 0))] = 0.7  # goal p+o module 0: activate goal pers. module 0
+    gl.Q[1] = 0.9  # goal p+o module 1 dominates here (the robot is in its region)
+    gl.refresh()
+    situate(g, [None, 5, None, 5])  # the ball and the goal only in the omni image, at the far ends
+    here = g.state[7]
+    up.Q[0, here.idx, int(np.searchsorted(up.action_keys, 1 * STRIDE + 0))] = 0.8  # activate goal p+o module 0
+    up.refresh()
+    g.refresh()
+    s = TaskStrategy(0.3)
+    s.targets = {0: Contribution.one(0), 2: Contribution.one(0)}  # ball and goal in the perspective image
+    assert s.path(g) == [6, 7]
+    d = s.decide(g)
+    assert [(e.layer, e.activated) for e in d.chain] == [(6, False), (7, True)] and d.able
+    assert d.command == (7, 5, 2)  # ball x goal -> goal p+o -> goal pers.
+    assert d.active[7] == 0 and d.active[5] == 0 and d.active[2] == 0
+    # once the ball pers. x goal pers. module can handle the situation, it takes over all control
+    low.Q[0] = 0.6
+    low.refresh()
+    situate(g, [1, 5, 1, 5])
+    d = s.decide(g)
+    assert [(e.layer, e.activated) for e in d.chain] == [(6, True)] and d.command[0] == 6
+
+
+def test_a_short_seeded_run_writes_the_tables_and_the_shots(tmp_path):
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch5_robot import run
+
+    sc = load_scenario("ch5-robot", ["run.steps=1500", "shooting.starts=2", "shooting.max_steps=60"])
+    out = []
+    for n in range(2):
+        d = tmp_path / f"r{n}"
+        d.mkdir()
+        out.append(run(sc, RunContext(d, progress=False)))
+    s = out[0]
+    assert s["table_5_1"]["total"]["memory"] == sum(r["memory"] for r in s["table_5_1"]["rows"])
+    assert s["table_5_1"]["total"]["memory"] > 0 and len(s["table_5_1"]["rows"]) >= 10
+    assert s["table_5_2"]["rows"][0]["states"] == 207936
+    assert s["shoot"]["starts"] == 2 and set(s["modules_per_layer"]) >= {"ball pers.", "ball x goal"}
+    assert json.dumps(out[0]["table_5_1"]) == json.dumps(out[1]["table_5_1"])  # the same seed, the same numbers
+    assert out[0]["shoot"]["results_by_kind"] == out[1]["shoot"]["results_by_kind"]
+    assert (tmp_path / "r0" / "table_5_1.csv").read_text().splitlines()[0].startswith("level,layer")
+    for f in ("fig5_21_sequence.json", "fig5_20_activations.json", "shoot.csv", "learner.npz"):
+        assert (tmp_path / "r0" / f).is_file()
