@@ -75,7 +75,8 @@ class GraphConfig:
     layers: tuple[str, ...] = param(
         ("ball = perspective/ball", "goal = perspective/goal", "ball x goal = multiplicative(ball, goal)"),
         "The layers, lower ones first: 'NAME = camera/object' (a bottom layer on one image space) or "
-        "'NAME = compose(A, B, ...)' with compose single, multiplicative (5.3.1) or complementary (5.3.2).")
+        "'NAME = compose(A, B, ...)' with compose single, multiplicative (5.3.1), complementary (5.3.2) or auto "
+        "(two inputs: a test of dependence on their recorded activations picks one of the two, chapter 6).")
     max_modules: tuple[int, ...] = param((10, 10, 2), "Most modules of each layer, in the order of layers.",
                                          lo=1, hi=10000)
 
@@ -137,6 +138,13 @@ class Ch5Config(ModulesConfig):
                         hi=1000)
     stack: bool = param(False, "Stack layers above the declared ones (4.2.5) while the top has more than one "
                         "module (see scenarios/README.md for why the ch. 5 scenarios do not).")
+    auto_after: int = param(5000, "compose = auto: learning steps before the test of dependence starts sampling "
+                            "its two inputs' dominant modules (they must have modules first).", lo=0, hi=100000000)
+    auto_samples: int = param(2000, "compose = auto: samples the test of dependence is made on.", lo=10,
+                              hi=10000000)
+    auto_every: int = param(5, "compose = auto: learning steps between two samples.", lo=1, hi=100000)
+    auto_threshold: float = param(0.1, "compose = auto: the normalised mutual information (share of the smaller "
+                                  "entropy) from which two layers are dependent -> complementary.", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -236,7 +244,9 @@ class HierarchyLearner:
         self.spaces = image_spaces(specs, cfg)
         self.n_actions = len(torque_grid(cfg.torque_grid))
         params = replace(cfg.hierarchy_params(), stack=cfg.stack, active_floor=cfg.active_floor,
-                         sweep_every=cfg.sweep_every, sweeps=cfg.sweeps)
+                         sweep_every=cfg.sweep_every, sweeps=cfg.sweeps, auto_after=cfg.auto_after,
+                         auto_samples=cfg.auto_samples, auto_every=cfg.auto_every,
+                         auto_threshold=cfg.auto_threshold)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True)
         self.tasks: list[Ch5Task] = []

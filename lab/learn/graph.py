@@ -80,6 +80,10 @@ class HierarchyParams:
     active_floor: float = 0.0  # a lower module is active (part of a higher state) when its g reaches this
     sweep_every: int = 0  # steps between learning sweeps of every module over the recent transitions (0: none)
     sweeps: int = 0  # batch sweeps of eq. 4.4 per learning sweep
+    auto_after: int = 5000  # compose = "auto": learning steps before its inputs' dominant modules are sampled
+    auto_samples: int = 2000  # samples the test of dependence is made on
+    auto_every: int = 5  # learning steps between samples
+    auto_threshold: float = 0.1  # the normalised mutual information from which two layers are dependent
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,7 @@ class LayerSpec:
 
     name: str
     inputs: tuple[int, ...] = ()  # indices of the lower layers it reads (none: a bottom layer)
-    compose: str = "single"  # how it composes them (5.3): single, multiplicative or complementary
+    compose: str = "single"  # how it composes them (5.3): single, multiplicative, complementary, or auto
     space: str = ""  # a bottom layer's state space, e.g. "perspective/ball"
     max_modules: int | None = None  # most modules (None: the layer parameters' max_modules)
     declared: bool = True  # False: stacked above the declared layers (4.2.5)
@@ -262,6 +266,9 @@ class LayerGraph:
         self.steps = 0  # learning steps so far
         self.tasks: list[Task] = []
         self.task_ids: dict[tuple[str, int], int] = {}  # (task, layer) -> id of its task module
+        self.auto_samples: dict[int, list[tuple[int, int]]] = {k: [] for k, s in enumerate(self.specs)
+                                                              if s.compose == "auto"}
+        self.auto_choices: dict[int, dict] = {}  # layer -> the test of dependence that chose its composition
 
     # -- structure ------------------------------------------------------------------------------------
     def _params(self, spec: LayerSpec) -> LayerParams:
@@ -269,6 +276,8 @@ class LayerGraph:
         return base if spec.max_modules is None else replace(base, max_modules=spec.max_modules)
 
     def _new_layer(self, k: int, spec: LayerSpec) -> Layer:
+        if spec.compose == "auto":  # undecided: no states, no actions until the test of dependence
+            return Layer(k, np.zeros(0, np.int64), np.zeros(0, np.int64), self._params(spec), bottom=False)
         ids = [self.layers[i].ids for i in spec.inputs]
         n_parts = len(spec.inputs) if spec.compose == "multiplicative" else 1
         return Layer(k, state_keys(spec.compose, ids), action_keys(spec.compose, ids), self._params(spec),
@@ -347,6 +356,8 @@ class LayerGraph:
                 self.g[k] = self.layers[k].activations(p)
         if learn:
             self.steps += 1
+            if self.auto_samples:
+                events += self._sample_auto()
             if self.p.sweep_every and self.steps % self.p.sweep_every == 0:
                 for layer in self.layers:
                     layer.sweep(self.p.sweeps)
@@ -358,6 +369,8 @@ class LayerGraph:
                                         list[tuple[np.ndarray, np.ndarray]]]:
         """Layer k's state (by index and by keys) from its inputs, and its inputs' activations with their
         action keys (for its clock). k = len(layers): the would-be layer above the top."""
+        if k < len(self.layers) and self.specs[k].compose == "auto":
+            return None, None, []
         if k >= len(self.layers) or self.specs[k].compose == "single":
             lo = k - 1 if k >= len(self.layers) else self.specs[k].inputs[0]
             lower = self.layers[lo]
@@ -436,6 +449,8 @@ class LayerGraph:
         ups = self.uppers(k)
         for u in ups:
             up, spec = self.layers[u], self.specs[u]
+            if spec.compose == "auto":  # undecided: built on the lower modules present when it is decided
+                continue
             part = spec.inputs.index(k)
             sk, ak = self._keys_of(u, part, ev.module)
             if ev.kind == "added":
@@ -451,6 +466,53 @@ class LayerGraph:
         if not ups and ev.kind == "deleted" and k == len(self.layers) - 1:
             self.clocks[k + 1].forget(ev.module)
         return out
+
+    # -- the choice of approach (chapter 6's future work) ---------------------------------------------------
+    def dominant(self, k: int) -> int:
+        """Layer k's dominant module: the id of its active module with the highest goal state activation, -1
+        if none is active."""
+        g = self._active(self.g[k]) if self.g[k].size == self.layers[k].n_modules else np.zeros(0)
+        if g.size == 0 or g.max() <= 0:
+            return -1
+        return int(self.layers[k].ids[int(np.argmax(g))])
+
+    def _sample_auto(self) -> list[ModuleEvent | str]:
+        """compose = "auto": sample the inputs' dominant modules every ``auto_every`` steps from step
+        ``auto_after``; with ``auto_samples`` samples, the test of dependence (:func:`lab.learn.dependence.choose`)
+        picks complementary for dependent inputs, multiplicative for independent ones, and the layer is built."""
+        from lab.learn.dependence import choose
+
+        p = self.p
+        events: list[ModuleEvent | str] = []
+        if self.steps < p.auto_after or (self.steps - p.auto_after) % max(p.auto_every, 1):
+            return events
+        for k in list(self.auto_samples):
+            spec = self.specs[k]
+            self.auto_samples[k].append(tuple(self.dominant(i) for i in spec.inputs))
+            if len(self.auto_samples[k]) < p.auto_samples:
+                continue
+            x = np.array(self.auto_samples.pop(k))
+            c = choose(x[:, 0], x[:, 1], threshold=p.auto_threshold, seed=k)
+            self.auto_choices[k] = {"layer": spec.name, "inputs": [self.specs[i].name for i in spec.inputs],
+                                    "step": self.steps, **c.as_dict()}
+            events.append(f"layer {spec.name}: auto chose {c.compose} for "
+                          f"{' and '.join(self.specs[i].name for i in spec.inputs)}: {c.reason()}")
+            events += self.decide_compose(k, c.compose)
+        return events
+
+    def decide_compose(self, k: int, compose_kind: str) -> list[ModuleEvent | str]:
+        """Give an undecided layer its composition: it is built on its inputs' modules now, and gets its task
+        modules."""
+        self.specs[k] = replace(self.specs[k], compose=compose_kind)
+        self.auto_samples.pop(k, None)
+        self.layers[k] = self._new_layer(k, self.specs[k])
+        self.clocks[k] = Clock(self.p.record)
+        self.g[k] = np.zeros(0)
+        self.state[k] = None
+        for u in self.uppers(k):  # layers on it were built on its (empty) modules: nothing to carry over
+            if self.specs[u].compose != "auto":
+                self.layers[u] = self._new_layer(u, self.specs[u])
+        return self._assign_from(k) if self.tasks else []
 
     # -- task modules (5.5.1) -----------------------------------------------------------------------------
     def assign_tasks(self, tasks: Sequence[Task]) -> list[ModuleEvent | str]:
@@ -502,6 +564,8 @@ class LayerGraph:
     def _task_goal(self, k: int, task: Task) -> tuple | None:
         """Where the task's module of layer k has its goal: ("state", index) or ("marginal", input, id)."""
         spec, layer = self.specs[k], self.layers[k]
+        if spec.compose == "auto":
+            return None
         if spec.bottom:
             t = task.targets.get(k)
             return None if t is None else ("state", nearest_state(t))
@@ -618,7 +682,8 @@ class LayerGraph:
                 "segs": [s.state() if s else None for s in self.segs], "steps": self.steps,
                 "tasks": [{"name": t.name, "targets": {int(k): contrib(c) for k, c in t.targets.items()},
                            "depth": t.depth} for t in self.tasks],
-                "task_ids": [[name, int(k), int(mid)] for (name, k), mid in self.task_ids.items()]}
+                "task_ids": [[name, int(k), int(mid)] for (name, k), mid in self.task_ids.items()],
+                "auto_choices": [[int(k), c] for k, c in self.auto_choices.items()]}
 
     def restore(self, st: dict[str, Any]) -> None:
         self.specs = [LayerSpec(s["name"], tuple(s["inputs"]), s["compose"], s["space"], s["max_modules"],
@@ -646,6 +711,8 @@ class LayerGraph:
         self.tasks = [Task(t["name"], {int(k): _contrib(c) for k, c in t["targets"].items()}, t.get("depth"))
                       for t in st["tasks"]]
         self.task_ids = {(name, int(k)): int(mid) for name, k, mid in st["task_ids"]}
+        self.auto_choices = {int(k): c for k, c in st.get("auto_choices", [])}
+        self.auto_samples = {k: [] for k, s in enumerate(self.specs) if s.compose == "auto"}  # sampled anew
         self.state = [None] * len(self.layers)
         self.g = [np.zeros(layer.n_modules) for layer in self.layers]
         self.refresh()
@@ -676,8 +743,8 @@ def check_graph(decl: Sequence[tuple[str, str, tuple[str, ...], str]], spaces: S
             if space not in spaces:
                 return f"layer {name!r}: unknown space {space!r}; allowed: " + ", ".join(spaces)
             continue
-        if comp not in COMPOSITIONS:
-            return f"layer {name!r}: unknown composition {comp!r}; allowed: " + ", ".join(COMPOSITIONS)
+        if comp not in COMPOSITIONS + ("auto",):
+            return f"layer {name!r}: unknown composition {comp!r}; allowed: " + ", ".join(COMPOSITIONS + ("auto",))
         if not inputs:
             return f"layer {name!r}: a {comp} layer needs at least one input (a lower layer); allowed: {allowed}"
         for i in inputs:
@@ -689,6 +756,9 @@ def check_graph(decl: Sequence[tuple[str, str, tuple[str, ...], str]], spaces: S
             return f"layer {name!r}: an input is listed twice"
         if comp == "single" and len(inputs) != 1:
             return f"layer {name!r}: a single layer reads exactly one lower layer, got {len(inputs)}"
+        if comp == "auto" and len(inputs) != 2:
+            return f"layer {name!r}: an auto layer reads exactly two lower layers (the test of dependence), " \
+                   f"got {len(inputs)}"
     graph = {d[0]: d[2] for d in decl}
     state: dict[str, int] = {}
 
