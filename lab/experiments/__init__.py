@@ -24,6 +24,7 @@ KINDS: dict[str, str] = {
     "ch5-navigate": "lab.experiments.ch5",
     "ch5-shoot": "lab.experiments.ch5_shoot",
     "ch5-robot": "lab.experiments.ch5_robot",
+    "ch5-robot-growth": "lab.experiments.ch5_growth",
     "baselines": "lab.experiments.baselines",
 }
 

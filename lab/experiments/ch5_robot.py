@@ -69,6 +69,8 @@ class ShootingConfig:
     ball_clearance: float = param(0.5, "A re-placed ball is at least this far from the robot (m).", lo=0.0,
                                   hi=10.0)
     log_every: int = param(1000, "Steps between rows of metrics.csv during the learning stage.", lo=1)
+    learner: str = param("", "A ch5-robot run folder (or its learner.npz) whose learned graph the task stage uses "
+                         "('{seed}' replaced by this run's seed): the learning stage is skipped. Empty: learn here.")
 
     def check(self) -> str:
         for name in ("robot_x", "robot_y", "heading_deg", "ball_ahead"):
@@ -194,15 +196,16 @@ class BallKeeper:
 
 
 def learn(scenario: Scenario, sim: Simulation, agent: Ch5Agent, steps: int, ctx: RunContext,
-          desc: str = "") -> dict[str, Any]:
+          desc: str = "", reset: bool = True) -> dict[str, Any]:
     """The learning stage: random motion; every module learns and self-distributes. Returns its records."""
     (walk_rng,) = seeded(sim.seed + 3, 1)
     agent.walk = GridWalk(scenario.explore, agent.torques, walk_rng)
     agent.learning = True
     keeper = BallKeeper(scenario, sim.seed)
     graph = agent.hierarchy.graph
-    step = sim.reset()
-    agent.begin_trial(step)
+    step = sim.reset() if reset or sim.last is None else sim.last
+    if reset:
+        agent.begin_trial(step)
     counts = {"added": 0, "moved": 0, "deleted": 0}
     rows: list[dict] = []
     every = scenario.shooting.log_every
@@ -224,6 +227,25 @@ def learn(scenario: Scenario, sim: Simulation, agent: Ch5Agent, steps: int, ctx:
             bar.update()
     agent.walk = None
     return {"wall_s": time.perf_counter() - t0, "rows": rows, "events": counts, "balls_placed": keeper.placed}
+
+
+def loaded(scenario: Scenario, agent: Ch5Agent) -> dict[str, Any]:
+    """``[shooting] learner``: the learned graph of a saved ch5-robot run (its learning stage's records)."""
+    from lab.learnerfile import read_learner
+
+    path = scenario.shooting.learner.replace("{seed}", str(scenario.run.seed))
+    f = read_learner(path, expect_kind=AGENT_KIND)
+    agent.restore(f.agent)
+    m = f.manifest
+    prev = f.path.parent / "summary.json"
+    old: dict[str, Any] = {}
+    if prev.is_file():
+        import json
+
+        old = json.loads(prev.read_text())
+    return {"wall_s": old.get("explore_wall_s"), "rows": [], "events": old.get("learning_events", {}),
+            "balls_placed": old.get("balls_placed"), "steps": int(m.get("steps") or 0),
+            "source": f"loaded from {f.path} (saved by {m['scenario']['name']}, seed {m['seed']})"}
 
 
 def _scalars(agent: Ch5Agent) -> dict:
@@ -331,8 +353,13 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     (rng,) = seeded(sim.seed + 1, 1)
     agent = make_agent(scenario, rng)
     graph = agent.hierarchy.graph
-    stage = learn(scenario, sim, agent, steps, ctx)
-    ctx.save_learner(agent, scenario, {"steps": steps, "trials": 0}, sim=sim, phase="learn")
+    if scenario.shooting.learner:
+        stage = loaded(scenario, agent)
+        steps = stage["steps"]
+    else:
+        stage = learn(scenario, sim, agent, steps, ctx)
+        ctx.save_learner(agent, scenario, {"steps": steps, "trials": 0}, sim=sim, phase="learn")
+    graph = agent.hierarchy.graph
     t51 = table_5_1(graph)
     t52 = table_5_2(monolithic_spaces(graph), agent.hierarchy.n_actions)
     t1 = time.perf_counter()
@@ -357,7 +384,8 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "shoot": {k: v for k, v in result.items() if k not in ("results", "paths", "showcase")},
             "target": {k: [round(c.x, 4), round(c.y, 4)] for k, c in agent.base_tasks[0].targets.items()},
             "learning_events": stage["events"], "balls_placed": stage["balls_placed"],
-            "explore_wall_s": round(stage["wall_s"], 2), "shoot_wall_s": round(shoot_s, 2),
+            "auto_choices": list(graph.auto_choices.values()), "learned_by": stage.get("source", "this run"),
+            "explore_wall_s": stage["wall_s"] and round(stage["wall_s"], 2), "shoot_wall_s": round(shoot_s, 2),
             "learner_file": {"path": str(ctx.out / "learner.npz"), "save_s": round(ctx.last_save_s, 3)}}
 
 

@@ -268,6 +268,21 @@ class HierarchyLearner:
         self.tasks = list(tasks)
         return self.graph.assign_tasks([self._graph_task(t) for t in self.tasks])
 
+    def add_layers(self, specs: Sequence[LayerSpec], tasks: Sequence[Ch5Task] = ()) -> list[ModuleEvent | str]:
+        """5.6.3 (1): new layers on new state features while the graph runs (see
+        :meth:`~lab.learn.graph.LayerGraph.add_layers`), and new tasks whose modules only the new layers get."""
+        k0 = len(self.graph.layers)
+        spaces = image_spaces(specs, self.cfg)
+        events = self.graph.add_layers(specs, [spaces[j].n for j in sorted(spaces)], self.n_actions)
+        for j, sp in spaces.items():
+            self.spaces[k0 + j] = sp
+        self.tasks += list(tasks)
+        self.graph.tasks += [self._graph_task(t) for t in tasks]
+        if tasks:
+            events += self.graph._assign_from(k0)
+        self.task = None
+        return events
+
     def situations(self, obs: Mapping[str, Centroid]) -> list[Contribution | None]:
         return [self.spaces[b].contribution(obs.get(self.spaces[b].key)) for b in self.graph.bottoms]
 
@@ -300,6 +315,7 @@ class HierarchyLearner:
 
     def restore(self, st: dict[str, Any]) -> None:
         self.graph.restore(st["graph"])
+        self.spaces = image_spaces(self.graph.specs, self.cfg)  # a grown graph has more spaces (5.6.3 (1))
         self.task = None
         if st.get("task"):
             t = next(x for x in self.tasks if x.name == st["task"])
@@ -707,6 +723,16 @@ class Ch5Agent:
             return True
         return False
 
+    def add_layers(self, specs: Sequence[LayerSpec], tasks: Sequence[Ch5Task] = ()) -> None:
+        """5.6.3 (1): the hierarchy grows new layers on new state features while it runs."""
+        h = self.hierarchy
+        for e in h.add_layers(specs, tasks):
+            self.new_events.append(e)
+            self.events.append(f"step {self.step_count}: {self.describe(e)}")
+        self.base_tasks += list(tasks)
+        self.keys = sorted({sp.key for sp in h.spaces.values()})
+        self._spaces = None
+
     def _reassign(self) -> None:
         """Task modules for the mission's tasks, the lost tasks and the user's target, if any."""
         tasks = self.base_tasks + ([self.user_task] if self.user_task is not None else [])
@@ -777,6 +803,10 @@ class Ch5Agent:
     def restore(self, state: dict[str, Any]) -> None:
         for n, st in state["learners"].items():
             self.learners[n].restore(st)
+        h = self.hierarchy
+        if h is not None:
+            self.keys = sorted({sp.key for sp in h.spaces.values()})
+            self._spaces = None
         self.rng.bit_generator.state = state["rng"]
         self.mission_pos, self.step_count = int(state["mission_pos"]), int(state["step_count"])
         self.trips = int(state["trips"])

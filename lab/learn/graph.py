@@ -467,6 +467,55 @@ class LayerGraph:
             self.clocks[k + 1].forget(ev.module)
         return out
 
+    # -- growth (5.6.3 (1)) ------------------------------------------------------------------------------
+    def add_layers(self, specs: Sequence[LayerSpec], n_states: Sequence[int], n_actions: int
+                   ) -> list[ModuleEvent | str]:
+        """New state features (5.6.3 (1)): append layers -- bottom ones on new spaces (their sizes in
+        ``n_states``, in order) and higher ones on any layers -- while the graph runs. The layers already there
+        are left as they are: no array of theirs changes (their keys, modules and Q-tables); new layers start
+        with no modules and get their task modules. ``specs``' inputs index the graph after the addition.
+        Stacked layers (4.2.5) above the declared ones are removed first (they are grown again on the new top)."""
+        events: list[ModuleEvent | str] = []
+        base = self.stack_base()
+        if base < len(self.layers) - 1:
+            events.append(f"layers {base + 1}-{len(self.layers) - 1} removed (stacked; layers are added)")
+            for j in range(base + 1, len(self.layers)):
+                for task in self.tasks:
+                    self.task_ids.pop((task.name, j), None)
+            del self.layers[base + 1:]
+            del self.specs[base + 1:]
+            del self.clocks[base + 2:]
+            del self.state[base + 1:]
+            del self.g[base + 1:]
+        sizes = list(n_states)
+        if sum(1 for sp in specs if sp.bottom) != len(sizes):
+            raise ValueError(f"{sum(1 for sp in specs if sp.bottom)} new bottom layers but {len(sizes)} sizes")
+        k0 = len(self.layers)
+        for spec in specs:
+            k = len(self.layers)
+            if any(i >= k for i in spec.inputs):
+                raise ValueError(f"layer {spec.name!r}: its inputs must come before it")
+            if spec.bottom:
+                self.layers.append(Layer(k, np.arange(sizes.pop(0)), np.arange(n_actions), self._params(spec),
+                                         bottom=True))
+                self.bottoms = self.bottoms + (k,)
+                self.prevs.append(None)
+                self.segs.append(None)
+            else:
+                self.layers.append(self._new_layer(k, spec))
+            self.specs.append(spec)
+            self.clocks.insert(k, None if spec.bottom else Clock(self.p.record))
+            self.state.append(None)
+            self.g.append(np.zeros(0))
+            if spec.compose == "auto":
+                self.auto_samples[k] = []
+            events.append(f"layer {spec.name} added" + (f" on {spec.space}" if spec.bottom else
+                                                         " on " + ", ".join(self.specs[i].name for i in spec.inputs)))
+        self.clocks[-1] = Clock(self.p.record)  # the top's record starts again on the new top
+        if self.tasks:
+            events += self._assign_from(k0)
+        return events
+
     # -- the choice of approach (chapter 6's future work) ---------------------------------------------------
     def dominant(self, k: int) -> int:
         """Layer k's dominant module: the id of its active module with the highest goal state activation, -1
