@@ -1,24 +1,23 @@
 """ch5-robot-growth: behaviors on new state features without forgetting (5.6.3 (1)).
 
-Phase 1: the robot perceives only the ball ("In the case the robot perceives only a ball in the environment,
-the system trains the learning modules on the left side of the hierarchical structure shown in Figure 5.18"):
-only the ball side of ``[graph] layers`` exists -- the layers every one of whose bottom spaces is a ball space
-("ball pers.", "ball omni.", "ball pers.+omni." and its level-3 layer) -- and learns from ``[growth] first_share`` of ``[run] steps``
-steps of random motion. (The world has no switch to take the goal away; it is on the field, but nothing of the
-graph reads it: the robot does not perceive it.) Ball reaching is measured: ``[growth] starts`` seeded starts,
-reached when the ball's perspective cell is the target's (the ball just in front of the robot), within
+Phase 1: the robot perceives only the ball ("In the case the robot perceives only a ball in the environment, the
+system trains the learning modules on the left side of the hierarchical structure shown in Figure 5.18"): only the
+ball side of ``[graph] layers`` exists -- the layers every one of whose bottom spaces is a ball space ("ball
+pers.", "ball omni.", "ball pers.+omni." and its level-3 layer) -- and learns from random motion for ``[growth]
+first_share`` of ``[run] steps``. (The world has no switch to take the goal away; it is on the field, but nothing
+of the graph reads it: the robot does not perceive it.) Ball reaching is measured: ``[growth] starts`` seeded
+starts, reached when the ball's perspective cell is the target's (the ball just in front of the robot), within
 ``[growth] max_steps``.
 
 Then, while the run goes on (no reset of the world), the goal is perceived and the rest of the graph is added --
-the goal side ("goal pers.", "goal omni.", "goal pers.+omni.", its level-3 layer) and the layers on both
-("ball pers. x goal pers.", "ball x goal") -- with a goal-reaching task for its task modules, and it learns for
-the rest steps. A digest (SHA-256) of every array of every ball-side layer is taken just before
-and just after the addition: they must be identical. Ball reaching is measured again at the end, and goal
-reaching.
+the goal side ("goal pers.", "goal omni.", "goal pers.+omni.", its level-3 layer) and the layers on both ("ball
+pers. x goal pers.", "ball x goal") -- with a goal-reaching task for its task modules, and it learns for the rest
+steps. A digest (SHA-256) of every array of every ball-side layer is taken just before and just after the addition:
+they must be identical. Ball reaching is measured again at the end, and goal reaching.
 
-Outputs: summary.json (``digests``: per ball-side layer before / after and ``identical``; ``ball_reaching``
-before and after; ``goal_reaching``; ``modules_per_layer`` after each phase; the events of the addition),
-metrics.csv (modules per layer over both phases), modules_per_layer.png, reach.csv, learner.npz (the grown graph).
+Outputs: summary.json (``digests``: per ball-side layer before / after and ``identical``; ``ball_reaching`` before
+and after; ``goal_reaching``; ``modules_per_layer`` after each phase; the events of the addition), metrics.csv
+(modules per layer over both phases), modules_per_layer.png, reach.csv, learner.npz (the grown graph).
 """
 
 from __future__ import annotations
@@ -134,6 +133,25 @@ def reach(scenario: Scenario, sim: Simulation, agent: Ch5Agent, task: str, ctx: 
     hits = [r["steps"] for r in rows if r["reached"]]
     return {"success_rate": len(hits) / len(rows) if rows else None,
             "median_steps": float(np.median(hits)) if hits else None, "starts": len(rows), "rows": rows}
+
+
+def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:
+    """`lab serve`: the first side learns by random motion; after ``first_share`` of ``[run] steps`` the other
+    side is added while it runs (the dashboard shows the new layers appear)."""
+    from lab.learn.ch4 import GridWalk
+
+    g: GrowthConfig = scenario.growth
+    first, rest = split(scenario.graph, g.side)
+    t = tasks(scenario)
+    agent = Ch5Agent(scenario.learner, first, scenario.initial, [t[g.side]], [g.side], rng, drive="hierarchy",
+                     shadow=False)
+    agent.handover = scenario.shooting.handover
+    (walk_rng,) = seeded(int(rng.integers(2 ** 31)), 1)
+    agent.walk = GridWalk(scenario.explore, agent.torques, walk_rng)
+    other = "goal" if g.side == "ball" else "ball"
+    agent.grow_at = (int(round(scenario.run.steps * g.first_share)),
+                     added_specs(scenario.graph, agent.hierarchy.graph, rest), [t[other]])
+    return agent
 
 
 def run(scenario: Scenario, ctx: RunContext) -> dict:

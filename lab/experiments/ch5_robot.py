@@ -101,10 +101,18 @@ def shoot_task(scenario: Scenario) -> Ch5Task:
     return Ch5Task("shoot", targets)
 
 
-def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:
-    """The live agent: the layer graph with the shooting task; the handover as ``[shooting] handover``."""
+def task_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:
+    """The layer graph with the shooting task; the handover as ``[shooting] handover``."""
     agent = ch5.make_agent(scenario, rng, drive="hierarchy", shadow=False, tasks=([shoot_task(scenario)], ["shoot"]))
     agent.handover = scenario.shooting.handover
+    return agent
+
+
+def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:
+    """`lab serve`: the learning stage's random motion drives until a target is set (the task stage)."""
+    agent = task_agent(scenario, rng)
+    (walk_rng,) = seeded(int(rng.integers(2 ** 31)), 1)
+    agent.walk = GridWalk(scenario.explore, agent.torques, walk_rng)
     return agent
 
 
@@ -351,7 +359,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     steps = scenario.run.steps
     sim = Simulation(scenario)
     (rng,) = seeded(sim.seed + 1, 1)
-    agent = make_agent(scenario, rng)
+    agent = task_agent(scenario, rng)
     graph = agent.hierarchy.graph
     if scenario.shooting.learner:
         stage = loaded(scenario, agent)

@@ -577,6 +577,8 @@ class Ch5Agent:
         self._spaces: dict[str, ImageSpace] | None = None
         self.walk = None  # a random walk (lab.learn.ch4.GridWalk) that drives instead of the learners (5.6.2)
         self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
+        self.grow_at: tuple[int, list[LayerSpec], list[Ch5Task]] | None = None  # live growth (5.6.3 (1))
+        self._percept: Percept | None = None
 
     # -- tasks ---------------------------------------------------------------------------------------------
     @property
@@ -627,6 +629,7 @@ class Ch5Agent:
             lr.observe(self.obs, None, learn=False)
 
     def act(self, step: Step) -> np.ndarray:
+        self._percept = step.percept
         return self.act_on(observe_spaces(step.percept, self.keys))
 
     def act_on(self, obs: dict[str, Centroid]) -> np.ndarray:
@@ -635,6 +638,12 @@ class Ch5Agent:
         self.obs = obs
         self.step_count += 1
         self.new_events = []
+        if self.grow_at is not None and self.step_count >= self.grow_at[0]:
+            _, specs, tasks = self.grow_at
+            self.grow_at = None
+            self.add_layers(specs, tasks)
+            self.obs = obs = {**obs, **observe_spaces(self._percept, [k for k in self.keys if k not in obs])} \
+                if self._percept is not None else obs
         for name, lr in self.learners.items():
             evs = lr.observe(obs, self.last_action, learn=self.learning)
             if name == "hierarchy":
@@ -702,6 +711,7 @@ class Ch5Agent:
             self.events.append(f"step {self.step_count}: target cleared (back to the mission)")
             return True
         if isinstance(command, SetTarget):
+            self.walk = None  # a target ends the random motion of a learning stage (5.6.2): the task stage
             if command.from_current:
                 seen = {k: c for k, c in self.obs.items() if c.seen}
                 if not seen:

@@ -19,7 +19,23 @@ from lab.server.views.hierarchy import HierarchyView
 HISTORY = 600  # following-rate samples kept (at the dashboard's rate)
 TIMELINE = 240
 CHAIN = (220, 30, 30)
-SYMBOL = {"bottom": "", "single": "", "multiplicative": " (x)", "complementary": " (+)"}
+SYMBOL = {"bottom": "", "single": "", "multiplicative": " (x)", "complementary": " (+)", "auto": " (auto: ?)"}
+
+
+def table_5_1(s: Ch5Snapshot) -> str:
+    """Table 5.1 live (markdown): per layer its states, actions, Q table size, modules and memory (the size of
+    its Q array, as recorded in the snapshot), and the total."""
+    level: dict[int, int] = {}
+    rows = []
+    for lay, mem in zip(s.layers, list(s.q_table_sizes) + [0] * len(s.layers), strict=False):
+        level[lay.index] = 1 if not lay.inputs else 1 + max(level.get(i, 1) for i in lay.inputs)
+        rows.append(f"| {level[lay.index]} | {lay.name} | {lay.n_states:,} | {lay.n_actions:,} | "
+                    f"{lay.n_states * lay.n_actions:,} | {len(lay.module_ids)} | {mem:,} |")
+    total_m = sum(len(lay.module_ids) for lay in s.layers)
+    total = sum(int(x) for x in s.q_table_sizes)
+    return ("**Table 5.1 (live)**  \n| level | layer | states A | actions B | Q table C = A x B | modules D | memory "
+            "C x D |\n| --- | --- | --- | --- | --- | --- | --- |\n" + "\n".join(rows)
+            + f"\n| | **total** | | | | **{total_m}** | **{total:,}** |")
 
 
 def graph_image(s: Ch5Snapshot, size: tuple[int, int] = (360, 220)) -> np.ndarray:
@@ -37,7 +53,7 @@ def graph_image(s: Ch5Snapshot, size: tuple[int, int] = (360, 220)) -> np.ndarra
     rows: dict[int, list[int]] = {}
     for lay in layers:
         rows.setdefault(level[lay.index], []).append(lay.index)
-    bw, bh = min(150, (W - 10) // max(len(r) for r in rows.values()) - 10), 44
+    bw, bh = min(150, (W - 10) // max(len(r) for r in rows.values()) - 10), 56
     pos: dict[int, tuple[int, int]] = {}
     for lv, idx in rows.items():
         y = int(H - 8 - bh / 2 - lv * (H - 16 - bh) / max(n_levels - 1, 1))
@@ -62,7 +78,8 @@ def graph_image(s: Ch5Snapshot, size: tuple[int, int] = (360, 220)) -> np.ndarra
                       3 if on else 1)
         lines = [f"{lay.name}{SYMBOL.get(compose.get(k, ''), '')}"[:22],
                  f"{len(lay.module_ids)} modules, {lay.n_states} states",
-                 f"active: {lay.active if lay.active is not None else '-'}"]
+                 f"active: {lay.active if lay.active is not None else '-'}",
+                 f"Q: {int(s.q_table_sizes[k]):,}" if k < len(s.q_table_sizes) else ""]
         for n, text in enumerate(lines):
             cv2.putText(img, text, (x - bw // 2 + 4, y - bh // 2 + 12 + 13 * n), cv2.FONT_HERSHEY_SIMPLEX, 0.33,
                         (20, 20, 20), 1, cv2.LINE_AA)
@@ -79,6 +96,7 @@ class Ch5View(HierarchyView):
             self.status = gui.add_markdown("")
             self.graph = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="layers (red: the chain of command)",
                                        format="png")
+            self.table51 = gui.add_markdown("")
             self.plot = gui.add_uplot(
                 (np.zeros(1), np.zeros(1), np.zeros(1)),
                 (vu.Series(label="step"), vu.Series(label="hierarchy", stroke="#e63946", width=2),
@@ -112,7 +130,12 @@ class Ch5View(HierarchyView):
         if text != self._text5:
             self._text5 = text
             self.status.content = text
-        self.graph.image = graph_image(s)
+        wide = len(s.layers) > 6  # Fig. 5.18's ten layers
+        self.graph.image = graph_image(s, (620, 300) if wide else (360, 220))
+        table = table_5_1(s)
+        if table != getattr(self, "_table51", ""):
+            self._table51 = table
+            self.table51.content = table
         for lay in s.layers:
             k = lay.index
             if k not in self.timelines:
