@@ -153,3 +153,87 @@ def test_a_short_seeded_run_writes_the_tables_and_the_shots(tmp_path):
     assert (tmp_path / "r0" / "table_5_1.csv").read_text().splitlines()[0].startswith("level,layer")
     for f in ("fig5_21_sequence.json", "fig5_20_activations.json", "shoot.csv", "learner.npz"):
         assert (tmp_path / "r0" / f).is_file()
+
+
+# -- growth (5.6.3 (1)) ------------------------------------------------------------------------------------------
+
+
+def test_adding_the_goal_side_leaves_every_ball_side_array_as_it_was():
+    from lab.experiments.ch5_growth import digest
+
+    specs = [LayerSpec("ball pers.", space="perspective/ball"), LayerSpec("ball omni.", space="omni/ball"),
+             LayerSpec("ball p+o", (0, 1), "complementary")]
+    g = LayerGraph(specs, [6, 6], 2, P)
+    for b in (0, 1):
+        chain_values(g.layers[b], (0, 5), 6)
+        for m in range(2):
+            g._changed(_event(g, b, m))
+    mid = g.layers[2]
+    g._changed(mid.add(0))
+    mid.Q[:] = 0.3
+    mid.refresh()
+    for s in range(6):  # some learning first, so that the arrays hold more than zeros
+        g.observe_all([Contribution.one(s), Contribution.one(5 - s)], Contribution.one(1))
+    before = [digest(layer) for layer in g.layers]
+    events = g.add_layers([LayerSpec("goal pers.", space="perspective/goal"),
+                           LayerSpec("ball p x goal p", (0, 3), "multiplicative")], [6], 2)
+    assert [digest(layer) for layer in g.layers[:3]] == before
+    assert "layer goal pers. added on perspective/goal" in events and g.bottoms == (0, 1, 3)
+    assert g.layers[4].n_states == 0  # the goal layer has no modules yet: the product is empty
+    chain_values(g.layers[3], (0,), 6)
+    g._changed(_event(g, 3, 0))
+    assert g.layers[4].n_states == 2 * 1 and g.layers[4].n_actions == 2 + 1
+    g.observe_all([Contribution.one(1), Contribution.one(4), Contribution.one(2)], Contribution.one(1))
+    assert g.state[4] is not None and g.g[3].size == 1  # the new layers run with the old ones
+
+
+def test_a_short_growth_run_adds_the_goal_side_with_identical_ball_digests(tmp_path):
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch5_growth import run
+
+    sc = load_scenario("ch5-robot-growth", ["run.steps=1200", "growth.starts=1", "growth.max_steps=20"])
+    s = run(sc, RunContext(tmp_path, progress=False))
+    assert s["digests"]["identical"] is True
+    assert set(s["digests"]["before"]) == {"ball pers.", "ball omni.", "ball pers.+omni.", "ball pers.+omni. L3"}
+    assert s["added"] == ["goal pers.", "goal omni.", "goal pers.+omni.", "ball pers. x goal pers.",
+                          "goal pers.+omni. L3", "ball x goal"]
+    assert set(s["modules_per_layer"]["phase_2"]) == set(s["digests"]["before"]) | set(s["added"])
+    assert s["ball_reaching"]["after"]["starts"] == 1
+
+
+def test_the_live_growth_adds_the_layers_while_it_runs():
+    from lab.experiments.ch5_growth import make_agent
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot-growth", ["run.steps=60"])
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    a = make_agent(sc, rng)
+    step = sim.reset()
+    a.begin_trial(step)
+    counts = []
+    for _ in range(40):
+        step = sim.step(a.act(step))
+        counts.append(len(a.snapshot().layers))
+    assert counts[0] == 4 and counts[-1] == 10 and counts.index(10) == 29  # added at step 30 of 60 x 0.5
+    assert any("layer goal pers. added" in e for e in a.events)
+
+
+def test_the_dashboard_shows_table_5_1_live():
+    from lab.experiments.ch5_robot import make_agent
+    from lab.server.views.ch5 import table_5_1 as live_table
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot")
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    a = make_agent(sc, rng)
+    step = sim.reset()
+    a.begin_trial(step)
+    for _ in range(400):
+        step = sim.step(a.act(step))
+    s = a.snapshot()
+    md = live_table(s)
+    t = table_5_1(a.hierarchy.graph)
+    assert f"**{t['total']['memory']:,}**" in md and f"**{t['total']['modules']}**" in md
+    assert "| 1 | ball pers. | 231 | 25 | 5,775 |" in md and "| 2 | ball pers. x goal pers. |" in md
