@@ -472,3 +472,18 @@ def _figures(scenario: Scenario, graph: LayerGraph, rows: list[dict], result: di
                  "commands sent down) and the modules tried that could not handle the situation (red)",
                  fontsize=7)
     save_figure(fig, ctx.out / "fig5_21_sequence.png")
+
+
+def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
+    """Several seeds: each seed's shooting rate, Table 5.1 total, bottom module counts and choices of ``auto``."""
+    shoot_rates = [s["shoot"]["success_rate"] for s in summaries]
+    auto: dict[str, list] = {}
+    for s in summaries:
+        for c in s.get("auto_choices", []):
+            auto.setdefault(c["layer"], []).append({"seed": s.get("seed"), "compose": c["compose"],
+                                                    "statistic": c["statistic"], "p_value": c["p_value"]})
+    return {"success_rate_seeds": shoot_rates,
+            "success_rate_mean": float(np.mean([r for r in shoot_rates if r is not None]))
+            if any(r is not None for r in shoot_rates) else None,
+            "table_5_1_total_memory_seeds": [s["table_5_1"]["total"]["memory"] for s in summaries],
+            "modules_per_layer_seeds": [s["modules_per_layer"] for s in summaries], "auto_choices": auto}
