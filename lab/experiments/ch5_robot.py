@@ -51,6 +51,8 @@ class ShootingConfig:
     """[shooting]: the task stage of 5.6.2 and the ball during the learning stage."""
 
     starts: int = param(50, "Seeded shooting starts.", lo=0, hi=100000)
+    only: tuple[int, int] = param((0, 0), "Run only the starts first..last-1 of the seeded ones (to share a task "
+                                  "stage among processes; (0, 0): all).", lo=0, hi=100000)
     max_steps: int = param(1500, "Control steps allowed per start (1,500 x 30 ms = 45 s).", lo=1, hi=1000000)
     robot_x: tuple[float, float] = param((-1.25, -0.85), "Range of the start's x (m; the goal line is at "
                                          "+length/2): far from the goal.")
@@ -272,8 +274,12 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
     graph = agent.hierarchy.graph
     results, paths, traces = [], [], {}
     control_all: dict[str, int] = {}
-    with ctx.bar(cfg.starts, f"{scenario.name}: shooting", unit="start") as bar:
-        for n, (pose, ball) in enumerate(starts(scenario, sim.seed)):
+    todo = list(enumerate(starts(scenario, sim.seed)))
+    if cfg.only != (0, 0):
+        todo = todo[cfg.only[0]:cfg.only[1]]
+    partial = ctx.out / "shoot_partial.csv"
+    with ctx.bar(len(todo), f"{scenario.name}: shooting", unit="start") as bar:
+        for n, (pose, ball) in todo:
             step = sim.reset(robot=pose, ball=ball)
             agent.begin_trial(step)
             k, path, trace = 0, [(pose.x, pose.y)], []
@@ -301,6 +307,7 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
                             "able_share": round(learned / max(k, 1), 3),
                             "in_control": max(control, key=control.get) if control else "none"})
             ctx.event(f"shooting start {n}: {result} after {k} steps")
+            write_csv(partial, results)  # each start as it ends (a long task stage can be followed)
             paths.append((np.array(path), ok, ball))
             if cfg.showcase == n or (cfg.showcase < 0 and ok and not traces):
                 traces = {"start": n, "trace": trace}
