@@ -75,6 +75,8 @@ class ShootingConfig:
                          "('{seed}' replaced by this run's seed): the learning stage is skipped. Empty: learn here.")
 
     def check(self) -> str:
+        if self.only[0] > self.only[1]:
+            return f"only = [{self.only[0]}, {self.only[1]}]: the first start must not come after the last"
         for name in ("robot_x", "robot_y", "heading_deg", "ball_ahead"):
             lo, hi = getattr(self, name)
             if lo > hi:
