@@ -293,7 +293,10 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
                 path.append((step.snapshot.robot.x, step.snapshot.robot.y))
                 d = agent.hierarchy.decision
                 top = graph.specs[d.command[0]].name if d is not None and d.command else "none"
-                who = top if agent.learned_now["hierarchy"] or not cfg.handover else "initial controller"
+                if agent.learned_now["hierarchy"]:
+                    who = top
+                else:  # no module could handle the situation: the initial controller, or the strategy's fallback
+                    who = "initial controller" if cfg.handover else f"{top} (fallback)"
                 control[who] = control.get(who, 0) + 1
                 learned += int(agent.learned_now["hierarchy"])
                 trace.append(_trace(agent, k))
