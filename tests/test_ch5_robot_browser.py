@@ -57,6 +57,8 @@ def test_the_goal_side_appears_on_the_learner_tab_and_table_5_1_is_live(lab):
             assert len(f.learner.layers) == 10
             page.get_by_text("goal pers.+omni. (rows: modules)").first.wait_for(timeout=30000)
             page.get_by_text("ball x goal (rows: modules)").first.wait_for(timeout=30000)
-            assert any("layer goal pers. added on perspective/goal" in e for e in f.learner.events)
+            assert sum("layer goal pers. added on perspective/goal" in e for e in f.learner.events) == 1
+            page.get_by_text("The graph's changes").first.wait_for(timeout=30000)
+            page.get_by_text("layer goal pers. added on perspective/goal").first.wait_for(timeout=30000)
         finally:
             b.close()

@@ -579,6 +579,7 @@ class Ch5Agent:
         self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
         self.grow_at: tuple[int, list[LayerSpec], list[Ch5Task]] | None = None  # live growth (5.6.3 (1))
         self._percept: Percept | None = None
+        self.structure: deque[str] = deque(maxlen=20)  # layers added and auto's choices (the dashboard)
 
     # -- tasks ---------------------------------------------------------------------------------------------
     @property
@@ -644,6 +645,7 @@ class Ch5Agent:
             self.add_layers(specs, tasks)
             self.obs = obs = {**obs, **observe_spaces(self._percept, [k for k in self.keys if k not in obs])} \
                 if self._percept is not None else obs
+        n0 = len(self.new_events)  # the growth's events are in self.events already
         for name, lr in self.learners.items():
             evs = lr.observe(obs, self.last_action, learn=self.learning)
             if name == "hierarchy":
@@ -655,8 +657,10 @@ class Ch5Agent:
             if self.user_task is None:
                 self.mission_pos += 1
             self.new_events.append(f"reached the {self.just_reached} target")
-        for e in self.new_events:
+        for e in self.new_events[n0:]:
             self.events.append(f"step {self.step_count}: {self.describe(e)}")
+            if isinstance(e, str) and ("auto chose" in e or " added on " in e):
+                self.structure.append(f"step {self.step_count}: {e}")
         task = self.task
         torques = None
         if self.walk is not None:  # the learning stage of 5.6.2: random motion, the learners only learn
@@ -739,6 +743,8 @@ class Ch5Agent:
         for e in h.add_layers(specs, tasks):
             self.new_events.append(e)
             self.events.append(f"step {self.step_count}: {self.describe(e)}")
+            if isinstance(e, str) and " added on " in e:
+                self.structure.append(f"step {self.step_count}: {e}")
         self.base_tasks += list(tasks)
         self.keys = sorted({sp.key for sp in h.spaces.values()})
         self._spaces = None
@@ -798,7 +804,7 @@ class Ch5Agent:
             step=self.step_count, layers=tuple(layers), spaces=tuple(spaces),
             q_table_sizes=tuple(int(layer.Q.size) for layer in graph.layers), target=target,
             strategy=d.chain if d is not None else (), events=tuple(self.events), compose=compose,
-            chain=tuple(d.command) if d is not None else (), **common)
+            chain=tuple(d.command) if d is not None else (), structure=tuple(self.structure), **common)
 
     # -- save / restore -------------------------------------------------------------------------------------
     def save(self) -> dict[str, Any]:

@@ -142,3 +142,4 @@ class Ch5Snapshot(HierarchySnapshot):
     learned_now: dict[str, bool]  # learner -> its policy chose this step's action (else the initial controller)
     trips: int  # targets reached so far (navigation: half round trips; shooting: goals)
     monolithic: dict[str, float]  # the monolithic learner: goal state activation of each task's module now
+    structure: tuple[str, ...] = ()  # the graph's own changes: layers added (5.6.3 (1)), auto's choices (ch. 6)

@@ -127,6 +127,10 @@ class Ch5View(HierarchyView):
         text = (f"**Task** {s.task or '-'} (targets reached {s.trips}), **driver** {s.driver}  \n"
                 f"**Following rate** {rates}  \n**Chain of command** {chain}"
                 + (f"  \n**Monolithic** task modules' g: {mono}" if mono else ""))
+        structure = getattr(s, "structure", ())
+        if structure:  # the graph's own changes: layers added while it runs, the choices of `auto`
+            text += "  \n**The graph's changes** (newest first)  \n" + "  \n".join(f"- {e}" for e in
+                                                                                   reversed(structure[-6:]))
         if text != self._text5:
             self._text5 = text
             self.status.content = text
