@@ -23,6 +23,8 @@ KINDS: dict[str, str] = {
     "ch4": "lab.experiments.ch4",
     "ch5-navigate": "lab.experiments.ch5",
     "ch5-shoot": "lab.experiments.ch5_shoot",
+    "ch5-robot": "lab.experiments.ch5_robot",
+    "ch5-robot-growth": "lab.experiments.ch5_growth",
     "baselines": "lab.experiments.baselines",
 }
 

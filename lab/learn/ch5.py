@@ -75,7 +75,8 @@ class GraphConfig:
     layers: tuple[str, ...] = param(
         ("ball = perspective/ball", "goal = perspective/goal", "ball x goal = multiplicative(ball, goal)"),
         "The layers, lower ones first: 'NAME = camera/object' (a bottom layer on one image space) or "
-        "'NAME = compose(A, B, ...)' with compose single, multiplicative (5.3.1) or complementary (5.3.2).")
+        "'NAME = compose(A, B, ...)' with compose single, multiplicative (5.3.1), complementary (5.3.2) or auto "
+        "(two inputs: a test of dependence on their recorded activations picks one of the two, chapter 6).")
     max_modules: tuple[int, ...] = param((10, 10, 2), "Most modules of each layer, in the order of layers.",
                                          lo=1, hi=10000)
 
@@ -114,8 +115,10 @@ class GraphConfig:
 class Ch5Config(ModulesConfig):
     """[learner]: the layer graph's modules (4.2, 5.2-5.4), the monolithic learner (5.5.1) and the handover."""
 
-    grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on each image (5.5.1: 9 x 9).",
-                                  lo=2, hi=64)
+    grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the perspective image (5.5.1: 9 x 9; "
+                                  "5.6.1: 11 x 21).", lo=2, hi=64)
+    omni_grid: tuple[int, int] = param((9, 9), "Representative states (nx, ny) on the omnidirectional image "
+                                       "(5.6.1: 15 x 15).", lo=2, hi=64)
     lost_states: bool = param(True, "Add the 'lost into the left / right' states to each image space "
                               "(5.5.1: 9 x 9 + 2 = 83).")
     window: int = param(100, "Control steps over which the policy-following rate is taken (5.5.2: 100).",
@@ -135,6 +138,13 @@ class Ch5Config(ModulesConfig):
                         hi=1000)
     stack: bool = param(False, "Stack layers above the declared ones (4.2.5) while the top has more than one "
                         "module (see scenarios/README.md for why the ch. 5 scenarios do not).")
+    auto_after: int = param(5000, "compose = auto: learning steps before the test of dependence starts sampling "
+                            "its two inputs' dominant modules (they must have modules first).", lo=0, hi=100000000)
+    auto_samples: int = param(2000, "compose = auto: samples the test of dependence is made on.", lo=10,
+                              hi=10000000)
+    auto_every: int = param(5, "compose = auto: learning steps between two samples.", lo=1, hi=100000)
+    auto_threshold: float = param(0.1, "compose = auto: the normalised mutual information (share of the smaller "
+                                  "entropy) from which two layers are dependent -> complementary.", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -208,7 +218,8 @@ def image_spaces(specs: Sequence[LayerSpec], cfg: Ch5Config) -> dict[int, ImageS
     for k, s in enumerate(specs):
         if s.bottom:
             cam, obj = s.space.split("/")
-            out[k] = ImageSpace(cam, obj, cfg.grid[0], cfg.grid[1], lost_states=cfg.lost_states)
+            nx, ny = cfg.omni_grid if cam == "omni" else cfg.grid
+            out[k] = ImageSpace(cam, obj, nx, ny, lost_states=cfg.lost_states)
     return out
 
 
@@ -233,7 +244,9 @@ class HierarchyLearner:
         self.spaces = image_spaces(specs, cfg)
         self.n_actions = len(torque_grid(cfg.torque_grid))
         params = replace(cfg.hierarchy_params(), stack=cfg.stack, active_floor=cfg.active_floor,
-                         sweep_every=cfg.sweep_every, sweeps=cfg.sweeps)
+                         sweep_every=cfg.sweep_every, sweeps=cfg.sweeps, auto_after=cfg.auto_after,
+                         auto_samples=cfg.auto_samples, auto_every=cfg.auto_every,
+                         auto_threshold=cfg.auto_threshold)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True)
         self.tasks: list[Ch5Task] = []
@@ -254,6 +267,21 @@ class HierarchyLearner:
         """The tasks' modules in every layer (5.5.1); the lost tasks in the bottom layers only."""
         self.tasks = list(tasks)
         return self.graph.assign_tasks([self._graph_task(t) for t in self.tasks])
+
+    def add_layers(self, specs: Sequence[LayerSpec], tasks: Sequence[Ch5Task] = ()) -> list[ModuleEvent | str]:
+        """5.6.3 (1): new layers on new state features while the graph runs (see
+        :meth:`~lab.learn.graph.LayerGraph.add_layers`), and new tasks whose modules only the new layers get."""
+        k0 = len(self.graph.layers)
+        spaces = image_spaces(specs, self.cfg)
+        events = self.graph.add_layers(specs, [spaces[j].n for j in sorted(spaces)], self.n_actions)
+        for j, sp in spaces.items():
+            self.spaces[k0 + j] = sp
+        self.tasks += list(tasks)
+        self.graph.tasks += [self._graph_task(t) for t in tasks]
+        if tasks:
+            events += self.graph._assign_from(k0)
+        self.task = None
+        return events
 
     def situations(self, obs: Mapping[str, Centroid]) -> list[Contribution | None]:
         return [self.spaces[b].contribution(obs.get(self.spaces[b].key)) for b in self.graph.bottoms]
@@ -287,6 +315,7 @@ class HierarchyLearner:
 
     def restore(self, st: dict[str, Any]) -> None:
         self.graph.restore(st["graph"])
+        self.spaces = image_spaces(self.graph.specs, self.cfg)  # a grown graph has more spaces (5.6.3 (1))
         self.task = None
         if st.get("task"):
             t = next(x for x in self.tasks if x.name == st["task"])
@@ -546,6 +575,11 @@ class Ch5Agent:
         self.events: deque[str] = deque(maxlen=50)
         self.new_events: list[ModuleEvent | str] = []
         self._spaces: dict[str, ImageSpace] | None = None
+        self.walk = None  # a random walk (lab.learn.ch4.GridWalk) that drives instead of the learners (5.6.2)
+        self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
+        self.grow_at: tuple[int, list[LayerSpec], list[Ch5Task]] | None = None  # live growth (5.6.3 (1))
+        self._percept: Percept | None = None
+        self.structure: deque[str] = deque(maxlen=20)  # layers added and auto's choices (the dashboard)
 
     # -- tasks ---------------------------------------------------------------------------------------------
     @property
@@ -596,6 +630,7 @@ class Ch5Agent:
             lr.observe(self.obs, None, learn=False)
 
     def act(self, step: Step) -> np.ndarray:
+        self._percept = step.percept
         return self.act_on(observe_spaces(step.percept, self.keys))
 
     def act_on(self, obs: dict[str, Centroid]) -> np.ndarray:
@@ -604,6 +639,13 @@ class Ch5Agent:
         self.obs = obs
         self.step_count += 1
         self.new_events = []
+        if self.grow_at is not None and self.step_count >= self.grow_at[0]:
+            _, specs, tasks = self.grow_at
+            self.grow_at = None
+            self.add_layers(specs, tasks)
+            self.obs = obs = {**obs, **observe_spaces(self._percept, [k for k in self.keys if k not in obs])} \
+                if self._percept is not None else obs
+        n0 = len(self.new_events)  # the growth's events are in self.events already
         for name, lr in self.learners.items():
             evs = lr.observe(obs, self.last_action, learn=self.learning)
             if name == "hierarchy":
@@ -615,15 +657,21 @@ class Ch5Agent:
             if self.user_task is None:
                 self.mission_pos += 1
             self.new_events.append(f"reached the {self.just_reached} target")
-        for e in self.new_events:
+        for e in self.new_events[n0:]:
             self.events.append(f"step {self.step_count}: {self.describe(e)}")
+            if isinstance(e, str) and ("auto chose" in e or " added on " in e):
+                self.structure.append(f"step {self.step_count}: {e}")
         task = self.task
         torques = None
+        if self.walk is not None:  # the learning stage of 5.6.2: random motion, the learners only learn
+            torques = self.walk.act()
         for name, lr in self.learners.items():
+            if self.walk is not None:
+                break
             action, able = lr.decide(task.name)
             self.learned_now[name] = able
             self.following[name].add(able)
-            if name == self.driver and able and action is not None:
+            if name == self.driver and (able or not self.handover) and action is not None:
                 if not (self.epsilon > 0 and self.rng.random() < self.epsilon):
                     torques = np.clip(action @ self.torques, -1.0, 1.0)
                 else:
@@ -667,6 +715,7 @@ class Ch5Agent:
             self.events.append(f"step {self.step_count}: target cleared (back to the mission)")
             return True
         if isinstance(command, SetTarget):
+            self.walk = None  # a target ends the random motion of a learning stage (5.6.2): the task stage
             if command.from_current:
                 seen = {k: c for k, c in self.obs.items() if c.seen}
                 if not seen:
@@ -687,6 +736,18 @@ class Ch5Agent:
                                + ", ".join(f"{k} ({c.x:.2f}, {c.y:.2f})" for k, c in targets.items()))
             return True
         return False
+
+    def add_layers(self, specs: Sequence[LayerSpec], tasks: Sequence[Ch5Task] = ()) -> None:
+        """5.6.3 (1): the hierarchy grows new layers on new state features while it runs."""
+        h = self.hierarchy
+        for e in h.add_layers(specs, tasks):
+            self.new_events.append(e)
+            self.events.append(f"step {self.step_count}: {self.describe(e)}")
+            if isinstance(e, str) and " added on " in e:
+                self.structure.append(f"step {self.step_count}: {e}")
+        self.base_tasks += list(tasks)
+        self.keys = sorted({sp.key for sp in h.spaces.values()})
+        self._spaces = None
 
     def _reassign(self) -> None:
         """Task modules for the mission's tasks, the lost tasks and the user's target, if any."""
@@ -743,7 +804,7 @@ class Ch5Agent:
             step=self.step_count, layers=tuple(layers), spaces=tuple(spaces),
             q_table_sizes=tuple(int(layer.Q.size) for layer in graph.layers), target=target,
             strategy=d.chain if d is not None else (), events=tuple(self.events), compose=compose,
-            chain=tuple(d.command) if d is not None else (), **common)
+            chain=tuple(d.command) if d is not None else (), structure=tuple(self.structure), **common)
 
     # -- save / restore -------------------------------------------------------------------------------------
     def save(self) -> dict[str, Any]:
@@ -758,6 +819,10 @@ class Ch5Agent:
     def restore(self, state: dict[str, Any]) -> None:
         for n, st in state["learners"].items():
             self.learners[n].restore(st)
+        h = self.hierarchy
+        if h is not None:
+            self.keys = sorted({sp.key for sp in h.spaces.values()})
+            self._spaces = None
         self.rng.bit_generator.state = state["rng"]
         self.mission_pos, self.step_count = int(state["mission_pos"]), int(state["step_count"])
         self.trips = int(state["trips"])
