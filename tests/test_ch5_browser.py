@@ -38,7 +38,7 @@ def test_the_learner_tab_shows_the_layer_graph_and_a_target_in_two_spaces(lab):
         try:
             page = b.new_page(viewport={"width": 1280, "height": 900})
             page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=30000)
+            page.locator("canvas:visible").first.wait_for(timeout=30000)
             page.get_by_role("tab", name="Learner").click()
             page.get_by_text("Ch. 5: layer graph").first.wait_for(timeout=30000)
             page.get_by_text("Following rate").first.wait_for(timeout=30000)

@@ -47,7 +47,7 @@ def test_the_goal_side_appears_on_the_learner_tab_and_table_5_1_is_live(lab):
         try:
             page = b.new_page(viewport={"width": 1280, "height": 900})
             page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=30000)
+            page.locator("canvas:visible").first.wait_for(timeout=30000)
             page.get_by_role("tab", name="Learner").click()
             page.get_by_text("Table 5.1 (live)").first.wait_for(timeout=30000)
             page.get_by_text("ball pers.+omni. L3 (rows: modules)").first.wait_for(timeout=30000)

@@ -44,7 +44,7 @@ def browser():
 def open_page(browser, url: str):
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.goto(url)
-    page.wait_for_selector("canvas", timeout=30000)
+    page.locator("canvas:visible").first.wait_for(timeout=30000)
     page.get_by_text(STEP).first.wait_for(timeout=30000)
     return page
 

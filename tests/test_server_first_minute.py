@@ -35,7 +35,7 @@ def test_default_lab_serve_shows_the_state_space_grow_within_a_minute(tmp_path):
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             t0 = time.monotonic()
             page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=30000)
+            page.locator("canvas:visible").first.wait_for(timeout=30000)
             page.get_by_text("The robot learns to shoot").first.wait_for(timeout=30000)  # what to watch and try
             page.get_by_role("tab", name="Learner").click()
             summary = page.get_by_text(STATES).first

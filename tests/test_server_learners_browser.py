@@ -62,7 +62,7 @@ def page(lab):
         b = launch(p)
         pg = b.new_page(viewport={"width": 1280, "height": 900})
         pg.goto(lab.url)
-        pg.wait_for_selector("canvas", timeout=30000)
+        pg.locator("canvas:visible").first.wait_for(timeout=30000)
         pg.get_by_text(STEP).first.wait_for(timeout=30000)
         yield pg
         b.close()

@@ -179,7 +179,7 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             page.add_init_script(_DRAWS_JS)
             page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
             page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=60000)
+            page.locator("canvas:visible").first.wait_for(timeout=60000)
             page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
             page.locator("img[src^='blob:']").first.wait_for(timeout=30000)
             page.evaluate(_COUNTERS_JS)

@@ -21,7 +21,7 @@ def screenshot(path: Path, scenario: str = "random-walk", tab: str = "Cameras", 
             browser = launch(p)
             page = browser.new_page(viewport={"width": size[0], "height": size[1]})
             page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=60000)
+            page.locator("canvas:visible").first.wait_for(timeout=60000)
             page.get_by_role("tab", name=tab).click(timeout=60000)
             close = page.locator(".mantine-Notification-closeButton, button.mantine-CloseButton-root")
             for i in range(close.count()):  # the "software WebGL" notice
