@@ -29,16 +29,14 @@ def lab():
 def test_the_learner_tab_shows_the_layer_graph_and_a_target_in_two_spaces(lab):
     from lab.learn.snapshots import Ch5Snapshot
     from lab.runtime import StepOnce
-    from lab.server.browser import launch
+    from lab.server.browser import launch, open_dashboard
 
     lab.runtime.call(StepOnce(200))
     lab.runtime.wait_for(lambda f: f.step >= 200, timeout=120)
     with playwright_api.sync_playwright() as p:
         b = launch(p)
         try:
-            page = b.new_page(viewport={"width": 1280, "height": 900})
-            page.goto(lab.url)
-            page.locator("canvas:visible").first.wait_for(timeout=30000)
+            page = open_dashboard(b, lab.url, height=900)
             page.get_by_role("tab", name="Learner").click()
             page.get_by_text("Ch. 5: layer graph").first.wait_for(timeout=30000)
             page.get_by_text("Following rate").first.wait_for(timeout=30000)

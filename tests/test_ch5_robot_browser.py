@@ -38,16 +38,14 @@ def lab():
 
 def test_the_goal_side_appears_on_the_learner_tab_and_table_5_1_is_live(lab):
     from lab.runtime import StepOnce
-    from lab.server.browser import launch
+    from lab.server.browser import launch, open_dashboard
 
     lab.runtime.call(StepOnce(20))
     lab.runtime.wait_for(lambda f: f.step >= 20, timeout=120)
     with playwright_api.sync_playwright() as p:
         b = launch(p)
         try:
-            page = b.new_page(viewport={"width": 1280, "height": 900})
-            page.goto(lab.url)
-            page.locator("canvas:visible").first.wait_for(timeout=30000)
+            page = open_dashboard(b, lab.url, height=900)
             page.get_by_role("tab", name="Learner").click()
             page.get_by_text("Table 5.1 (live)").first.wait_for(timeout=30000)
             page.get_by_text("ball pers.+omni. L3 (rows: modules)").first.wait_for(timeout=30000)

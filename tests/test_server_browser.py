@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from lab.server.browser import canvas_point, chromium_path
+from lab.server.browser import canvas_point, chromium_path, open_dashboard
 
 if chromium_path() is None:  # CI installs it (.ci/run); there the tests must run
     if os.environ.get("CI"):
@@ -42,9 +42,7 @@ def browser():
 
 
 def open_page(browser, url: str):
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    page.goto(url)
-    page.locator("canvas:visible").first.wait_for(timeout=30000)
+    page = open_dashboard(browser, url)
     page.get_by_text(STEP).first.wait_for(timeout=30000)
     return page
 

@@ -56,13 +56,11 @@ def lab(learned):
 
 @pytest.fixture(scope="module")
 def page(lab):
-    from lab.server.browser import launch
+    from lab.server.browser import launch, open_dashboard
 
     with playwright_api.sync_playwright() as p:
         b = launch(p)
-        pg = b.new_page(viewport={"width": 1280, "height": 900})
-        pg.goto(lab.url)
-        pg.locator("canvas:visible").first.wait_for(timeout=30000)
+        pg = open_dashboard(b, lab.url, height=900)
         pg.get_by_text(STEP).first.wait_for(timeout=30000)
         yield pg
         b.close()

@@ -29,6 +29,15 @@ def launch(playwright, headless: bool = True):
     return playwright.chromium.launch(executable_path=path, headless=headless, args=list(ARGS))
 
 
+def open_dashboard(browser, url: str, width: int = 1280, height: int = 800, timeout_ms: int = 30000):
+    """A new page on the dashboard, returned once its 3D view is there: the first *visible* canvas (the page's
+    first canvas is an overlay of viser's, 0 x 0 in its attributes, not always laid out yet)."""
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.goto(url)
+    page.locator("canvas:visible").first.wait_for(timeout=timeout_ms)
+    return page
+
+
 def project(camera, point: np.ndarray) -> tuple[float, float] | None:
     """Where a world point appears on a client's canvas, as fractions (0..1) of its width and height.
 

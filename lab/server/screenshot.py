@@ -13,15 +13,13 @@ def screenshot(path: Path, scenario: str = "random-walk", tab: str = "Cameras", 
     from playwright.sync_api import sync_playwright
 
     from lab.server.app import start
-    from lab.server.browser import launch
+    from lab.server.browser import launch, open_dashboard
 
     lab = start(scenario, port=0, seed=seed, rate_hz=10.0)
     try:
         with sync_playwright() as p:
             browser = launch(p)
-            page = browser.new_page(viewport={"width": size[0], "height": size[1]})
-            page.goto(lab.url)
-            page.locator("canvas:visible").first.wait_for(timeout=60000)
+            page = open_dashboard(browser, lab.url, *size, timeout_ms=60000)
             page.get_by_role("tab", name=tab).click(timeout=60000)
             close = page.locator(".mantine-Notification-closeButton, button.mantine-CloseButton-root")
             for i in range(close.count()):  # the "software WebGL" notice
