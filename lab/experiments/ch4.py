@@ -413,3 +413,74 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
     return {"success_rate_mean": float(np.mean(rates)) if rates else None,
             "modules_per_layer": [s["modules_per_layer"] for s in summaries]}
 
+
+
+# keys that change only the reaching task (phase 2), not what the exploration learns
+REACH_ONLY_KEYS = frozenset({"learner.handle_threshold", "learner.stall_steps", "learner.commit",
+                             "learner.able_commands", "learner.escalate_unable", "learner.epsilon",
+                             "learner.reached"}) | {f"reach.{k}" for k in ("starts", "max_steps", "start_x",
+                                                                          "start_y", "start_heading_deg",
+                                                                          "showcase")}
+
+
+def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:
+    """The reaching task (phase 2) again on the learner a finished ``lab run`` saved at the end of its
+    exploration, with keys that change only the reaching (:data:`REACH_ONLY_KEYS`) overridden: the same
+    numbers as a whole run with those keys, without the exploration (the file holds the learner and its
+    world). Writes ``out/reach.csv`` and ``out/reach_summary.json``; returns that summary."""
+    from pathlib import Path
+
+    from lab.config import parse_override
+    from lab.errors import UserError
+    from lab.learnerfile import read_learner, scenario_of
+    from lab.simstate import restore_simulation
+
+    f = read_learner(folder, expect_kind=AGENT_KIND)
+    m = f.manifest
+    if m.get("phase") != "explore" or f.steps != m["scenario"]["config"]["run"]["steps"]:
+        raise UserError(f"learner file {f.path}: not at the end of its run's exploration")
+    changes = {}
+    for text in overrides:
+        section, key, value = parse_override(text)
+        if f"{section}.{key}" not in REACH_ONLY_KEYS:
+            raise UserError(f"--set {text!r}: {section}.{key} changes the exploration; allowed: "
+                            + ", ".join(sorted(REACH_ONLY_KEYS)))
+        changes[f"{section}.{key}"] = value
+    scenario = scenario_of(m, changes)
+    out = Path(out) if out is not None else Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = Simulation(scenario)
+    (agent_rng,) = seeded(sim.seed + 1, 1)
+    agent = make_agent(scenario, agent_rng)
+    agent.restore(f.agent)
+    restore_simulation(sim, f.world)
+    ctx = RunContext(out, progress=progress)
+    reach = _reach(scenario, sim, agent, ctx)
+    summary = {"scenario": scenario.name, "seed": scenario.run.seed, "learner_file": str(f.path),
+               "overrides": changes, "modules_per_layer": agent.modules_per_layer(),
+               "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
+                                               "end_pose")}}
+    write_json(out / "reach_summary.json", summary)
+    return summary
+
+
+if __name__ == "__main__":  # python -m lab.experiments.ch4 RUN_DIR [--set learner.KEY=V]... [--out DIR]
+    import argparse
+    import sys
+
+    from lab.errors import UserError
+
+    ap = argparse.ArgumentParser(prog="python -m lab.experiments.ch4",
+                                 description="The reaching task again on a finished ch4 run's learner file.")
+    ap.add_argument("folder")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    try:
+        s = reach_again(a.folder, a.overrides, a.out)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    r = s["reach"]
+    print(f"{a.folder} {' '.join(a.overrides)}: reached {r['reached']} of {r['starts']}, median "
+          f"{r['median_steps']}, modules {s['modules_per_layer']}")
