@@ -35,5 +35,7 @@ def test_reaching_again_with_a_strategy_key_gives_the_numbers_of_a_whole_run_wit
     # without overrides: the plain run's own reaching, from its file
     reach_again(tmp_path / "plain", (), tmp_path / "same")
     assert (tmp_path / "same" / "reach.csv").read_text() == (tmp_path / "plain" / "reach.csv").read_text()
+    assert (tmp_path / "same" / "reach_activations.json").read_text() == \
+        (tmp_path / "plain" / "reach_activations.json").read_text()
     with pytest.raises(UserError, match="changes the exploration"):
         reach_again(tmp_path / "plain", ["learner.gamma=0.7"], tmp_path / "no")

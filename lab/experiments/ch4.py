@@ -427,7 +427,8 @@ def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:
     """The reaching task (phase 2) again on the learner a finished ``lab run`` saved at the end of its
     exploration, with keys that change only the reaching (:data:`REACH_ONLY_KEYS`) overridden: the same
     numbers as a whole run with those keys, without the exploration (the file holds the learner and its
-    world). Writes ``out/reach.csv`` and ``out/reach_summary.json``; returns that summary."""
+    world). Writes ``out/reach.csv``, ``out/reach_summary.json`` and ``out/reach_activations.json`` (the trace of
+    start ``[reach] showcase``); returns the summary."""
     from pathlib import Path
 
     from lab.config import parse_override
@@ -461,6 +462,7 @@ def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:
                "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
                                                "end_pose")}}
     write_json(out / "reach_summary.json", summary)
+    write_json(out / "reach_activations.json", reach["showcase"])  # the trace of start [reach] showcase
     return summary
 
 
