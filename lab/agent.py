@@ -31,6 +31,14 @@ class SetExploration:
 
     epsilon: float
 
+    def checked(self) -> float:
+        """The rate as a float in [0, 1], or a UserError naming the value (one check for the runtime and agents)."""
+        e = self.epsilon
+        if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0.0 <= e <= 1.0:
+            raise UserError(f"exploration rate = {e!r}: must be a number in [0, 1] "
+                            "(epsilon: 1 - the rate of optimal action)")
+        return float(e)
+
 
 @dataclass(frozen=True)
 class SetTarget:

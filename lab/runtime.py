@@ -766,9 +766,7 @@ class Runtime:
 def check_agent_command(c: object, scenario: Scenario) -> None:
     """Range checks of agent commands that do not depend on the agent (UserError naming the value)."""
     if isinstance(c, agent_commands.SetExploration):
-        e = c.epsilon
-        if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0.0 <= e <= 1.0:
-            raise UserError(f"exploration rate = {e!r}: must be a number in [0, 1]")
+        c.checked()
     elif isinstance(c, agent_commands.SetTarget):
         cams = [n for n in ("perspective", "omni") if scenario.sections[n].enabled]
         objs = ["goal"] + (["ball"] if scenario.ball.enabled else [])

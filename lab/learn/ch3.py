@@ -23,7 +23,6 @@ import numpy as np
 
 from lab.agent import SetExploration
 from lab.config import param
-from lab.errors import UserError
 from lab.learn.qlearning import (
     UniformGrid,
     learning_rate,
@@ -292,11 +291,7 @@ class _PrimitiveActions:
 
     def handle(self, command: object) -> bool:
         if isinstance(command, SetExploration):
-            e = command.epsilon
-            if not isinstance(e, (int, float)) or not 0.0 <= e <= 1.0:
-                raise UserError(f"exploration epsilon = {e!r}: must be a number in [0, 1] "
-                                "(1 - the rate of optimal action)")
-            self.epsilon = float(e)
+            self.epsilon = command.checked()
             return True
         return False
 

@@ -353,10 +353,7 @@ class Ch4Agent:
 
     def handle(self, command: object) -> bool:
         if isinstance(command, SetExploration):
-            e = command.epsilon
-            if not isinstance(e, (int, float)) or isinstance(e, bool) or not 0.0 <= float(e) <= 1.0:
-                raise UserError(f"exploration rate = {e!r}: must be a number in [0, 1]")
-            self.epsilon = float(e)
+            self.epsilon = command.checked()
             return True
         if isinstance(command, ClearTarget):
             self.h.release_task()
