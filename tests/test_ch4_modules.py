@@ -246,3 +246,17 @@ def test_a_layer_left_with_as_many_modules_as_states_deletes_one():
 def test_the_cap_does_not_touch_a_layer_with_room():
     layer = chain_layer([0, 1, 4], profile=0.4, add_below=0.3)  # 9 states, 3 modules
     assert layer.distribute(Contribution.one(8)).kind == "added"
+
+
+def test_activations_read_with_another_discount_count_the_same_transitions():
+    """Issue 22: with ``activation_gamma`` c, a value gamma^k (k transitions from the goal) reads as g = c^k,
+    at the representative states and between them; the goal stays at 1 and the Q table is untouched."""
+    layer = chain_layer([4], 0.8, gamma=0.8, activation_gamma=0.5)
+    plain = chain_layer([4], 0.8, gamma=0.8)
+    G = layer.state_activations(np.arange(N))[0]
+    np.testing.assert_allclose(G, 0.5 ** np.abs(np.arange(N) - 4))  # 0.8^3 = 0.512 -> 0.125
+    np.testing.assert_allclose(plain.state_activations(np.arange(N))[0], 0.8 ** np.abs(np.arange(N) - 4))
+    g = layer.activations(at(1.5))[0]  # halfway between 0.8^2 and 0.8^3 in value: 0.576 -> 0.576^(ln .5/ln .8)
+    assert g == pytest.approx((0.5 * 0.8 ** 3 + 0.5 * 0.8 ** 2) ** (np.log(0.5) / np.log(0.8)))
+    assert layer.activations(at(4.0))[0] == 1.0
+    np.testing.assert_array_equal(layer.Q, plain.Q)

@@ -87,6 +87,10 @@ class ModulesConfig:
     alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
     gamma: float = param(0.5, "Discount per bottom transition (an action lasts until the state changes).",
                          lo=0.0, hi=1.0)
+    activation_gamma: float = param(0.0, "Issue 22: the bottom modules' goal state activations read as this "
+                                    "discount per transition (a value gamma^k is read as activation_gamma^k), so "
+                                    "the thresholds keep their meaning in transitions whatever gamma is; 0: g is "
+                                    "the normalised Q itself.", lo=0.0, hi=1.0)
     gamma_higher: float = param(0.7, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
     neighbor: float = param(0.2, "T of 4.2.4 step 1 at the bottom: neighbours have a larger contribution.",
                             lo=0.0, hi=1.0)
@@ -142,7 +146,7 @@ class ModulesConfig:
         common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
-        bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
+        bottom = LayerParams(gamma=self.gamma, activation_gamma=self.activation_gamma, neighbor=self.neighbor, add_below=self.add_below,
                              delete_above=self.delete_above, min_visits=self.min_visits,
                              add_min_visits=self.min_visits_add, **common)
         higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,

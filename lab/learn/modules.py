@@ -117,6 +117,7 @@ class LayerParams:
     replay_on_move: bool = False  # a moved module forgets and is retrained on the replay too
     replay_width: int = 8  # representative states kept per remembered situation (largest contributions)
     max_modules: int = 200  # never more modules than this
+    activation_gamma: float = 0.0  # g read as this discount per transition (0: g is the normalised Q itself)
 
 
 @dataclass(frozen=True)
@@ -246,15 +247,25 @@ class Layer:
         """Goal state activation g of every module at a situation (4.2.1) -> (M,), g = 1 at the goal."""
         if s is None or self.n_modules == 0:
             return np.zeros(self.n_modules)
-        g = np.clip(cq.max_q(self.Q, s), 0.0, 1.0)
+        g = self._read(np.clip(cq.max_q(self.Q, s), 0.0, 1.0))
         g[self.at_goal(s.idx[np.argmax(s.w)][None])[:, 0]] = 1.0
         return g
 
     def state_activations(self, idx: np.ndarray) -> np.ndarray:
         """Goal state activations at representative states -> (M, len(idx))."""
-        g = np.clip(self.V[:, idx], 0.0, 1.0)
+        g = self._read(np.clip(self.V[:, idx], 0.0, 1.0))
         g[self.at_goal(idx)] = 1.0
         return g
+
+    def _read(self, v: np.ndarray) -> np.ndarray:
+        """The goal state activation from the normalised value (4.2.1). With ``activation_gamma`` c (issue 22):
+        a value gamma^k, k transitions from the goal, is read as c^k, i.e. v^(ln c / ln gamma) -- the
+        activations, and so every threshold on them (4.2.4, 4.2.6) and the higher layers' states, stay those
+        of a discount c, while the Q tables learn with gamma."""
+        c, gamma = self.p.activation_gamma, self.p.gamma
+        if c <= 0.0 or not 0.0 < gamma < 1.0 or c == gamma:
+            return v
+        return v ** (np.log(c) / np.log(gamma))
 
     def policy(self, m: int, s: Contribution, allowed: np.ndarray | None = None) -> np.ndarray:
         """Module m's optimal action contribution at s (eq. 4.2) -> (A,), with its own goal state left out
