@@ -113,6 +113,47 @@ def test_clock_infers_the_executed_higher_action_from_the_transition():
     assert clock.tick(Contribution.from_dense(g4), g4, ids, params)[2] == 12
 
 
+def test_read_by_policy_the_executed_action_is_the_lower_module_whose_policy_the_motion_followed():
+    """action_reading = "policy" (issue 22): the region moved into (11) unless another lower module's policy
+    gave more of the executed bottom actions over the transition; ties go to the region moved into."""
+    ids = np.array([10, 11, 12])
+    params = HierarchyParams(hysteresis=0.05, hold_cap=1000, action_reading="policy")
+    g1, g3 = np.array([0.9, 0.3, 0.0]), np.array([0.2, 0.9, 0.1])
+
+    def run(agree):
+        clock = Clock(100)
+        clock.step((ids, g1 / g1.sum()), [(g1, ids)], params)
+        for a in agree[:-1]:
+            assert clock.step((ids, g1 / g1.sum()), [(g1, ids)], params, np.array(a, float)) is None
+        return clock.step((ids, g3 / g3.sum()), [(g3, ids)], params, np.array(agree[-1], float))[2]
+
+    assert run([[0, 0, 1], [0, 1, 1], [0, 0, 1]]) == 12  # 12's policy gave all three actions, 11's one
+    assert run([[0, 1, 1], [0, 1, 1], [0, 1, 1]]) == 11  # a tie: the region moved into
+    assert run([[1, 0, 0], [0, 0, 0], [0, 0, 0]]) == 10  # even the module of the region left
+    region = HierarchyParams(hysteresis=0.05, hold_cap=1000)  # the default reading ignores the agreement
+    clock = Clock(100)
+    clock.step((ids, g1 / g1.sum()), [(g1, ids)], region)
+    assert clock.step((ids, g3 / g3.sum()), [(g3, ids)], region, np.array([0.0, 0.0, 1.0]))[2] == 11
+
+
+def test_the_agreement_of_a_bottom_modules_policy_with_the_executed_action():
+    """Hand case: two modules on three states and two actions; the situation is 0.75 state 0 + 0.25 state 1.
+    Module 0 prefers action 1 at state 0 and action 0 at state 1; module 1 knows nothing at state 0."""
+    from lab.learn.graph import LayerGraph
+    from lab.learn.modules import Layer
+
+    layer = Layer(0, np.arange(3), np.arange(2), LayerParams(replay=0, min_visits=0))
+    layer.add(2)
+    layer.add(2)
+    layer.Q[0, 0] = [0.1, 0.4]
+    layer.Q[0, 1] = [0.3, 0.2]
+    layer.Q[1, 1] = [0.0, 0.5]
+    s = Contribution(np.array([0, 1]), np.array([0.75, 0.25]))
+    got = LayerGraph._agreement(layer, s, Contribution.one(1))
+    np.testing.assert_allclose(got, [0.75, 0.25])  # module 1's unknown state 0 gives no agreement
+    np.testing.assert_allclose(LayerGraph._agreement(layer, s, Contribution.one(0)), [0.25, 0.0])
+
+
 def test_layers_stack_while_the_top_has_more_than_one_module_and_stop_at_one():
     h = Hierarchy(4, 2, P)
     for g in (0, 3):

@@ -121,6 +121,10 @@ class ModulesConfig:
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
     bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
                             "representative state or the action changes).", lo=1, hi=100000)
+    action_reading: str = param("region", "Issue 22: how a higher layer reads the action executed while no "
+                                "higher module commands: 'region' (the lower module whose region the robot "
+                                "moved into, Fig. 5.2) or 'policy' (the lower module whose policy the motion "
+                                "followed most; the layer reading the bottom only).", choices=("region", "policy"))
     reached_activation: float = param(0.9, "A commanded lower module has reached its goal above this g.",
                                       lo=0.0, hi=1.0)
     max_layers: int = param(6, "Most layers.", lo=1, hi=20)
@@ -155,6 +159,7 @@ class ModulesConfig:
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
                                hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
+                               action_reading=self.action_reading,
                                layer_every=self.layer_every, record=self.record,
                                handle_threshold=self.handle_threshold)
 

@@ -72,6 +72,7 @@ class HierarchyParams:
     hold_cap: int = 300  # most bottom steps one higher action lasts
     bottom_cap: int = 40  # most steps one bottom transition lasts
     reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
+    action_reading: str = "region"  # how an uncommanded higher action is read: "region" or "policy" (Clock)
     max_layers: int = 6  # most layers in all (declared and stacked)
     layer_every: int = 5000  # bottom steps between checks whether to add (or remove) a layer
     record: int = 5000  # transitions of the top layer's clock kept to grow a new layer on
@@ -122,6 +123,8 @@ class Segment:
     length: int = 0
     command: int | None = None  # action key commanded by a module of this layer, if any
     commander: int | None = None  # id of that module
+    agree: np.ndarray | None = None  # action_reading "policy": per lower module, its policy's share of the
+    agree_ids: np.ndarray | None = None  # executed bottom actions so far (and the lower ids it is aligned to)
 
     def dominants(self) -> tuple[int, ...]:
         return self.dominant if isinstance(self.dominant, tuple) else (self.dominant,)
@@ -155,11 +158,13 @@ class Clock:
         return self.step(pk, [(g, lower_ids)], params)
 
     def step(self, p: tuple[np.ndarray, np.ndarray] | None, inputs: Sequence[tuple[np.ndarray, np.ndarray]],
-             params: HierarchyParams) -> Transition | None:
+             params: HierarchyParams, agree: np.ndarray | None = None) -> Transition | None:
         """Advance one bottom step; returns the finished transition of the layer, if one finished.
 
         ``p`` is the layer's state as (state keys, weights), None if it has none; ``inputs`` are, per input,
-        the lower modules' goal state activations and their action keys in this layer."""
+        the lower modules' goal state activations and their action keys in this layer. ``agree`` (one input
+        on a bottom layer, ``action_reading = "policy"``): per lower module, how much of this step's executed
+        bottom action its eq. 4.2 policy gave (see :meth:`LayerGraph._agreement`)."""
         if p is None:
             self.seg = None
             return None
@@ -179,6 +184,13 @@ class Clock:
             self.seg = start(doms)
             return None
         seg.length += 1
+        if params.action_reading != "policy":
+            agree = None
+        if agree is not None:
+            if seg.agree is None or seg.agree_ids is None or seg.agree_ids.size != agree.size \
+                    or not (seg.agree_ids == inputs[0][1]).all():
+                seg.agree, seg.agree_ids = np.zeros(agree.size), inputs[0][1].copy()
+            seg.agree += agree
         changed = [d != c and g[d] > g[c] + params.hysteresis for (g, _), d, c in zip(inputs, doms, curs,
                                                                                          strict=True)]
         reached = False
@@ -197,9 +209,31 @@ class Clock:
             moved = [i for i, ch in enumerate(changed) if ch] or [0]
             i = max(moved, key=lambda i: (inputs[i][0][new[i]], -i))  # the strongest region moved into
             action = int(inputs[i][1][new[i]])
+            if agree is not None and seg.agree is not None and seg.agree_ids is not None and seg.agree.max() > 0:
+                action = self._by_policy(seg, inputs[0], action)
         tr = (seg.start_keys, seg.start_w, action, p[0], p[1])
         self.seg = start(new)
         return tr
+
+    @staticmethod
+    def _by_policy(seg: Segment, inp: tuple[np.ndarray, np.ndarray], region: int) -> int:
+        """``action_reading = "policy"`` (issue 22, our reading of 4.2.3's "behavior activations of the lower
+        modules"): the executed higher action is the lower module whose policy the motion followed most --
+        the largest share of the executed bottom actions over the transition -- the region moved into if its
+        policy followed it as much as any, else among the tied modules the most active now. Why: read as the
+        region moved into, "module j" means "reach j's region", but commanding j runs j's policy towards j's
+        goal; where j's region begins far from its goal (g 0.002-0.03), the layer above learned commands whose
+        policies drove the robots into the far wall."""
+        g, keys = inp
+        a = seg.agree
+        if seg.agree_ids is None or seg.agree_ids.size != keys.size or not (seg.agree_ids == keys).all():
+            return region
+        best = a >= a.max() - 1e-9
+        r = _position(keys, region)
+        if r is not None and best[r]:
+            return region
+        j = int(np.flatnonzero(best)[np.argmax(g[best])])
+        return int(keys[j])
 
     def forget(self, key: int) -> None:
         """A lower module vanished: a running action that refers to it ends without a transition."""
@@ -326,9 +360,12 @@ class LayerGraph:
         """The bottom situations (one per bottom layer) after the executed action a0: learn (all modules of
         all layers, off-policy), self-distribute, and update every layer's state and goal state activations."""
         events: list[ModuleEvent | str] = []
+        agree: dict[int, np.ndarray] = {}
         for j, b in enumerate(self.bottoms):
             s0 = situations[j]
             layer = self.layers[b]
+            if learn and self.p.action_reading == "policy" and a0 is not None and self.prevs[j] is not None:
+                agree[b] = self._agreement(layer, self.prevs[j], a0)
             if learn and self._bottom_tick(j, s0, a0):
                 seg = self.segs[j]
                 layer.learn(seg.start, seg.action, s0)
@@ -345,7 +382,12 @@ class LayerGraph:
             if k < L and self.specs[k].bottom:
                 continue
             p, pk, inputs = self._compose(k)
-            tr = self.clocks[k].step(pk, inputs, self.p)
+            lo = (k - 1 if k >= L else self.specs[k].inputs[0]) if k >= L or len(self.specs[k].inputs) == 1 \
+                else None
+            ag = agree.get(lo) if lo is not None and len(inputs) == 1 else None
+            if ag is not None and ag.size != inputs[0][0].size:
+                ag = None
+            tr = self.clocks[k].step(pk, inputs, self.p, ag)
             if tr is not None and learn:
                 if k < L:
                     events += self._learn_higher(k, tr, distribute)
@@ -364,6 +406,20 @@ class LayerGraph:
             if self.p.stack and self.steps % self.p.layer_every == 0:
                 events += self.restack()
         return events
+
+    @staticmethod
+    def _agreement(layer: Layer, s: Contribution, a: Contribution) -> np.ndarray:
+        """Per module of a bottom layer: the share of the executed action a (a contribution over the
+        representative actions) that its eq. 4.2 policy gives at the situation s it was executed from,
+        counting only the representative states where the module has learned a value -> (M,)."""
+        if layer.n_modules == 0:
+            return np.zeros(0)
+        Qs = layer.Q[:, s.idx, :]  # (M, k, A)
+        best = Qs.argmax(axis=2)
+        known = Qs.max(axis=2) > 0
+        wa = np.zeros(layer.n_actions)
+        wa[a.idx] = a.w
+        return (known * wa[best]) @ s.w
 
     def _compose(self, k: int) -> tuple[Contribution | None, tuple[np.ndarray, np.ndarray] | None,
                                         list[tuple[np.ndarray, np.ndarray]]]:
