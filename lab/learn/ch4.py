@@ -150,7 +150,8 @@ class ModulesConfig:
         common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
-        bottom = LayerParams(gamma=self.gamma, activation_gamma=self.activation_gamma, neighbor=self.neighbor, add_below=self.add_below,
+        bottom = LayerParams(gamma=self.gamma, activation_gamma=self.activation_gamma, neighbor=self.neighbor,
+                             add_below=self.add_below,
                              delete_above=self.delete_above, min_visits=self.min_visits,
                              add_min_visits=self.min_visits_add, **common)
         higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,
