@@ -142,6 +142,10 @@ class ModulesConfig:
     able_commands: bool = param(False, "4.2.6 applied to commands: a higher module activates only lower modules "
                                 "that can handle the situation (goal state activation >= handle_threshold), "
                                 "by its eq. 4.2 policy restricted to them; false: any lower module.")
+    command_floor: float = param(0.0, "Issue 22: a higher module activates only lower modules whose goal state "
+                                 "activation is at least this (the largest component of its eq. 4.2 policy among "
+                                 "them), if any is left; 0: any lower module. A softer able_commands.",
+                                 lo=0.0, hi=1.0)
     escalate_unable: bool = param(False, "4.2.6: a higher module whose every lower module to activate was found "
                                   "unable (stall_steps) cannot handle the situation either: the search goes on "
                                   "to the layer above; false: it activates its unable goal module again.")
@@ -214,7 +218,8 @@ class Ch4Agent:
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit,
-                                     able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable)
+                                     able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable,
+                                     command_floor=cfg.command_floor)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring

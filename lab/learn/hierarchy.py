@@ -120,8 +120,10 @@ class TaskStrategy:
     """
 
     def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
-                 strict: bool = False, able_commands: bool = False, escalate_unable: bool = False):
+                 strict: bool = False, able_commands: bool = False, escalate_unable: bool = False,
+                 command_floor: float = 0.0):
         self.threshold = threshold
+        self.command_floor = command_floor  # a higher module commands only lower modules with g >= this
         self.escalate_unable = escalate_unable  # a higher module left with only unable commands cannot handle
         self.able_commands = able_commands  # a higher module commands only lower modules that can handle
         self.strict = strict  # a chain of command that ends at an unable module does not handle the situation
@@ -389,7 +391,8 @@ class TaskStrategy:
                     break
                 g_lower, dominant, unable = self._inputs_g(h, k)
                 fallback = None if spec.compose == "single" else self._goal_action(h, k, m)
-                can = g_lower >= self.threshold if self.able_commands else None
+                can = g_lower >= self.threshold if self.able_commands else \
+                    (g_lower >= self.command_floor if self.command_floor > 0 else None)
                 choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback, can)
                 if int(layer.goal_part[m]) >= 0 and layer.at_goal(np.array([_nearest(p)]))[m, 0]:
                     choice = fallback  # at a marginal goal (5.5.1): its input's task module finishes the task
