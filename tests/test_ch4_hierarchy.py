@@ -362,6 +362,24 @@ def test_able_commands_through_the_strategy():
         assert d.active == (lower, 0) and d.command == (1, 0)
 
 
+def test_with_a_command_floor_a_higher_module_commands_only_lower_modules_at_least_that_active():
+    """command_floor (issue 22): as able_commands with a lower bar; the layer-1 module still handles the
+    situation (its own g is what 4.2.6 judges), only its choice of lower module changes."""
+    h = stub_hierarchy()
+    bottom, up = h.layers
+    bottom.Q[1, 4] = [0.36, 0.4]  # at state 4: bottom module 0 at g 0.0625, module 1 at 0.4, module 2 dominant
+    bottom.refresh()
+    up.Q[0, 2] = [0.9, 0.64, 0.0]
+    up.refresh()
+    for floor, lower in ((0.0, 0), (0.05, 0), (0.1, 1), (0.45, 0)):  # 0.45: none left but the dominant: the rule
+        s = TaskStrategy(P.handle_threshold, command_floor=floor)
+        s.target = Contribution.one(0)
+        situate(h, 4)
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.active == (lower, 0), floor
+
+
 def test_with_escalate_unable_a_higher_module_left_with_unable_commands_cannot_handle():
     """Issue 22: the stall rule found every lower module the layer-1 module would activate unable (its a*
     components and its own goal module); without ``escalate_unable`` it activates its unable goal module
