@@ -96,8 +96,10 @@ def _agent_sim(name, overrides, seed=0, factory=None):
     return sc, sim, agent
 
 
-def test_ch4_round_trip_next_1000_steps_identical(tmp_path):
-    sc, sim, agent = _agent_sim("ch4-navigate", FAST)
+@pytest.mark.parametrize("reading", ["region", "policy"])
+def test_ch4_round_trip_next_1000_steps_identical(tmp_path, reading):
+    """With ``action_reading = "policy"`` a running higher action also carries its lower modules' agreement."""
+    sc, sim, agent = _agent_sim("ch4-navigate", FAST + [f"learner.action_reading={reading!r}"])
     step = sim.reset()
     agent.begin_trial(step)
     for _ in range(2500):
@@ -115,6 +117,12 @@ def test_ch4_round_trip_next_1000_steps_identical(tmp_path):
     assert restore_simulation(sim2, f.world) is True
     step2 = sim2.last
     assert step2.snapshot == step.snapshot
+    segs = [(c1.seg, c2.seg) for c1, c2 in zip(agent.h.clocks, agent2.h.clocks, strict=True) if c1 and c1.seg]
+    for a, b in segs:
+        assert (a.agree is None) == (b.agree is None)
+        if a.agree is not None:
+            np.testing.assert_array_equal(a.agree, b.agree)
+    assert any(a.agree is not None for a, _ in segs) == (reading == "policy")
     for _ in range(1000):
         t1, t2 = agent.act(step), agent2.act(step2)
         np.testing.assert_array_equal(t1, t2)

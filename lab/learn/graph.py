@@ -130,9 +130,12 @@ class Segment:
         return self.dominant if isinstance(self.dominant, tuple) else (self.dominant,)
 
     def state(self) -> dict[str, Any]:
-        return {"start_keys": self.start_keys.copy(), "start_w": self.start_w.copy(),
-                "dominant": list(self.dominants()), "length": self.length, "command": self.command,
-                "commander": self.commander}
+        st = {"start_keys": self.start_keys.copy(), "start_w": self.start_w.copy(),
+              "dominant": list(self.dominants()), "length": self.length, "command": self.command,
+              "commander": self.commander}
+        if self.agree is not None and self.agree_ids is not None:
+            st["agree"], st["agree_ids"] = self.agree.copy(), self.agree_ids.copy()
+        return st
 
 
 Transition = tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]  # s keys, s w, action key, s' keys, s' w
@@ -806,6 +809,8 @@ class LayerGraph:
                 d = tuple(int(x) for x in s["dominant"])
                 c.seg = Segment(np.array(s["start_keys"]), np.array(s["start_w"]), d[0] if len(d) == 1 else d,
                                 int(s["length"]), s["command"], s["commander"])
+                if s.get("agree") is not None:
+                    c.seg.agree, c.seg.agree_ids = np.array(s["agree"], float), np.array(s["agree_ids"], np.int64)
             c.record.extend((np.array(t[0]), np.array(t[1]), int(t[2]), np.array(t[3]), np.array(t[4]))
                             for t in cs["record"])
             self.clocks.append(c)
