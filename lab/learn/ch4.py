@@ -87,6 +87,10 @@ class ModulesConfig:
     alpha: float = param(0.25, "Learning rate of eq. 4.4.", lo=0.0, hi=1.0)
     gamma: float = param(0.5, "Discount per bottom transition (an action lasts until the state changes).",
                          lo=0.0, hi=1.0)
+    activation_gamma: float = param(0.0, "Issue 22: the bottom modules' goal state activations read as this "
+                                    "discount per transition (a value gamma^k is read as activation_gamma^k), so "
+                                    "the thresholds keep their meaning in transitions whatever gamma is; 0: g is "
+                                    "the normalised Q itself.", lo=0.0, hi=1.0)
     gamma_higher: float = param(0.7, "Discount per action of a higher layer.", lo=0.0, hi=1.0)
     neighbor: float = param(0.2, "T of 4.2.4 step 1 at the bottom: neighbours have a larger contribution.",
                             lo=0.0, hi=1.0)
@@ -117,6 +121,10 @@ class ModulesConfig:
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
     bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
                             "representative state or the action changes).", lo=1, hi=100000)
+    action_reading: str = param("region", "Issue 22: how a higher layer reads the action executed while no "
+                                "higher module commands: 'region' (the lower module whose region the robot "
+                                "moved into, Fig. 5.2) or 'policy' (the lower module whose policy the motion "
+                                "followed most; the layer reading the bottom only).", choices=("region", "policy"))
     reached_activation: float = param(0.9, "A commanded lower module has reached its goal above this g.",
                                       lo=0.0, hi=1.0)
     max_layers: int = param(6, "Most layers.", lo=1, hi=20)
@@ -134,6 +142,10 @@ class ModulesConfig:
     able_commands: bool = param(False, "4.2.6 applied to commands: a higher module activates only lower modules "
                                 "that can handle the situation (goal state activation >= handle_threshold), "
                                 "by its eq. 4.2 policy restricted to them; false: any lower module.")
+    command_floor: float = param(0.0, "Issue 22: a higher module activates only lower modules whose goal state "
+                                 "activation is at least this (the largest component of its eq. 4.2 policy among "
+                                 "them), if any is left; 0: any lower module. A softer able_commands.",
+                                 lo=0.0, hi=1.0)
     escalate_unable: bool = param(False, "4.2.6: a higher module whose every lower module to activate was found "
                                   "unable (stall_steps) cannot handle the situation either: the search goes on "
                                   "to the layer above; false: it activates its unable goal module again.")
@@ -142,7 +154,8 @@ class ModulesConfig:
         common = dict(alpha=self.alpha, move_margin=self.move_margin, replay=self.replay,
                       replay_sweeps=self.replay_sweeps, replay_on_move=self.replay_on_move,
                       max_modules=self.max_modules)
-        bottom = LayerParams(gamma=self.gamma, neighbor=self.neighbor, add_below=self.add_below,
+        bottom = LayerParams(gamma=self.gamma, activation_gamma=self.activation_gamma, neighbor=self.neighbor,
+                             add_below=self.add_below,
                              delete_above=self.delete_above, min_visits=self.min_visits,
                              add_min_visits=self.min_visits_add, **common)
         higher = LayerParams(gamma=self.gamma_higher, neighbor=self.neighbor_higher,
@@ -151,6 +164,7 @@ class ModulesConfig:
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
                                hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
+                               action_reading=self.action_reading,
                                layer_every=self.layer_every, record=self.record,
                                handle_threshold=self.handle_threshold)
 
@@ -204,7 +218,8 @@ class Ch4Agent:
         self.torques = torque_grid(cfg.torque_grid)
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit,
-                                     able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable)
+                                     able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable,
+                                     command_floor=cfg.command_floor)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
