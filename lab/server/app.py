@@ -140,7 +140,6 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
                          f"token can control the lab{'' if token else ' (--no-token: anyone at all)'}\n")
     if lab.port != port and port != 0:
         sys.stderr.write(f"lab: port {port} is busy; using {lab.port}\n")
-    print(f"lab: serving {lab.runtime.frame.scenario.name} at {lab.url}  (Ctrl-C stops)", flush=True)
     done = threading.Event()
 
     def _term(signum, frame):  # SIGTERM ends like Ctrl-C
@@ -152,6 +151,8 @@ def serve(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
         # a process started in the background by a shell inherits SIGINT ignored: stop on it all the same
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
+        # announced only now: a Ctrl-C (or SIGINT) sent as soon as the line is read stops the lab
+        print(f"lab: serving {lab.runtime.frame.scenario.name} at {lab.url}  (Ctrl-C stops)", flush=True)
         while not done.wait(0.5):
             pass
     except KeyboardInterrupt:
