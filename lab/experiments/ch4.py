@@ -417,11 +417,9 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
 
 # keys that change only the reaching task (phase 2), not what the exploration learns
 REACH_ONLY_KEYS = frozenset({"learner.handle_threshold", "learner.stall_steps", "learner.commit",
-                             "learner.able_commands", "learner.escalate_unable", "learner.epsilon",
-                             "learner.command_floor",
-                             "learner.reached"}) | {f"reach.{k}" for k in ("starts", "max_steps", "start_x",
-                                                                          "start_y", "start_heading_deg",
-                                                                          "showcase")}
+                             "learner.able_commands", "learner.escalate_unable", "learner.command_floor",
+                             "learner.epsilon", "learner.reached"}) \
+    | {f"reach.{k}" for k in ("starts", "max_steps", "start_x", "start_y", "start_heading_deg", "showcase")}
 
 
 def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:

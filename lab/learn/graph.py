@@ -190,8 +190,7 @@ class Clock:
         if params.action_reading != "policy":
             agree = None
         if agree is not None:
-            if seg.agree is None or seg.agree_ids is None or seg.agree_ids.size != agree.size \
-                    or not (seg.agree_ids == inputs[0][1]).all():
+            if seg.agree is None or seg.agree_ids is None or not np.array_equal(seg.agree_ids, inputs[0][1]):
                 seg.agree, seg.agree_ids = np.zeros(agree.size), inputs[0][1].copy()
             seg.agree += agree
         changed = [d != c and g[d] > g[c] + params.hysteresis for (g, _), d, c in zip(inputs, doms, curs,
@@ -212,14 +211,14 @@ class Clock:
             moved = [i for i, ch in enumerate(changed) if ch] or [0]
             i = max(moved, key=lambda i: (inputs[i][0][new[i]], -i))  # the strongest region moved into
             action = int(inputs[i][1][new[i]])
-            if agree is not None and seg.agree is not None and seg.agree_ids is not None and seg.agree.max() > 0:
-                action = self._by_policy(seg, inputs[0], action)
+            if agree is not None and seg.agree.max() > 0:  # seg.agree was aligned to the inputs just above
+                action = self._by_policy(seg.agree, inputs[0], action)
         tr = (seg.start_keys, seg.start_w, action, p[0], p[1])
         self.seg = start(new)
         return tr
 
     @staticmethod
-    def _by_policy(seg: Segment, inp: tuple[np.ndarray, np.ndarray], region: int) -> int:
+    def _by_policy(a: np.ndarray, inp: tuple[np.ndarray, np.ndarray], region: int) -> int:
         """``action_reading = "policy"`` (issue 22, our reading of 4.2.3's "behavior activations of the lower
         modules"): the executed higher action is the lower module whose policy the motion followed most --
         the largest share of the executed bottom actions over the transition -- the region moved into if its
@@ -228,9 +227,6 @@ class Clock:
         goal; where j's region begins far from its goal (g 0.002-0.03), the layer above learned commands whose
         policies drove the robots into the far wall."""
         g, keys = inp
-        a = seg.agree
-        if seg.agree_ids is None or seg.agree_ids.size != keys.size or not (seg.agree_ids == keys).all():
-            return region
         best = a >= a.max() - 1e-9
         r = _position(keys, region)
         if r is not None and best[r]:
@@ -385,12 +381,7 @@ class LayerGraph:
             if k < L and self.specs[k].bottom:
                 continue
             p, pk, inputs = self._compose(k)
-            lo = (k - 1 if k >= L else self.specs[k].inputs[0]) if k >= L or len(self.specs[k].inputs) == 1 \
-                else None
-            ag = agree.get(lo) if lo is not None and len(inputs) == 1 else None
-            if ag is not None and ag.size != inputs[0][0].size:
-                ag = None
-            tr = self.clocks[k].step(pk, inputs, self.p, ag)
+            tr = self.clocks[k].step(pk, inputs, self.p, self._agreement_of(k, inputs, agree) if agree else None)
             if tr is not None and learn:
                 if k < L:
                     events += self._learn_higher(k, tr, distribute)
@@ -409,6 +400,15 @@ class LayerGraph:
             if self.p.stack and self.steps % self.p.layer_every == 0:
                 events += self.restack()
         return events
+
+    def _agreement_of(self, k: int, inputs: list[tuple[np.ndarray, np.ndarray]],
+                      agree: dict[int, np.ndarray]) -> np.ndarray | None:
+        """The agreement (see :meth:`_agreement`) for the clock of layer k (k = len(layers): the record above
+        the top), if k reads one bottom layer and the agreement covers that layer's modules."""
+        lower = k - 1 if k >= len(self.layers) else (self.specs[k].inputs[0] if len(self.specs[k].inputs) == 1
+                                                      else None)
+        ag = agree.get(lower) if lower is not None and len(inputs) == 1 else None
+        return ag if ag is not None and ag.size == inputs[0][0].size else None
 
     @staticmethod
     def _agreement(layer: Layer, s: Contribution, a: Contribution) -> np.ndarray:
