@@ -12,6 +12,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from lab.errors import UserError
+from lab.heap import tune_heap
 
 
 def _int_at_least(minimum: int):
@@ -400,6 +401,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    tune_heap()  # before the work allocates: a flat RSS over long runs (lab.heap, issue 14)
     try:
         return {"scenarios": cmd_scenarios, "run": cmd_run, "bench": cmd_bench, "serve": cmd_serve,
                 "sweep": cmd_sweep, "figures": cmd_figures}[

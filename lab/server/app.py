@@ -12,28 +12,13 @@ from pathlib import Path
 import viser
 
 from lab.errors import UserError
+from lab.heap import trim_heap, tune_heap
 from lab.paths import recording_target
 from lab.runtime import AgentFactory, LoadLearner, Runtime, StartRecording, default_agent
 from lab.server.dashboard import Dashboard
 from lab.server.guard import Access, GuiChecks, MessageGuard, guarded_viser, origins, probe_port
 
 TRIM_S = 30.0  # how often freed heap goes back to the OS
-
-
-def trim_heap() -> bool:
-    """Give the C heap's free pages back to the OS (glibc ``malloc_trim``); False where there is none.
-
-    Measured on ch3-shoot in fast mode: the Python heap stays at about 2 MiB while the RSS of a process without
-    trimming creeps up for many minutes (freed blocks of the loop's, viser's and the encoders' threads stay in
-    glibc's per-thread arenas); after ``malloc_trim(0)`` it is back at its early level. So a soak measures
-    what is live, not what the allocator keeps.
-    """
-    try:
-        import ctypes
-
-        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0) or True)
-    except (OSError, AttributeError):
-        return False
 
 
 class _Housekeeping(threading.Thread):
@@ -96,6 +81,7 @@ def start(scenario: str | None = None, host: str = "127.0.0.1", port: int = 8080
     # The loop thread is pure Python and CPU-bound; with the default 5 ms GIL switch interval every GIL
     # hand-back of the dashboard and viser threads (each numpy / OpenCV call) waits up to 5 ms behind it.
     sys.setswitchinterval(0.001)
+    tune_heap()  # a long-running process: large freed blocks go back to the OS (lab.heap)
     if record is not None:
         record = recording_target(Path(record))
     port = probe_port(host, port)
