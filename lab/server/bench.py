@@ -371,6 +371,7 @@ def bench_soak(minutes: float, scenario: str = "ch3-shoot", seed: int = 0, sampl
 
     from playwright.sync_api import sync_playwright
 
+    from lab.heap import trim_heap
     from lab.server.app import start
     from lab.server.browser import launch
 
@@ -389,6 +390,7 @@ def bench_soak(minutes: float, scenario: str = "ch3-shoot", seed: int = 0, sampl
                 now = time.monotonic()
                 if now >= nxt or now >= end:
                     gc.collect()
+                    trim_heap()  # what is live, not where the 30 s housekeeping trim happens to be
                     f = lab.runtime.frame
                     samples.append({"t_min": round((now - t0) / 60, 3), "rss_mib": round(rss_mib(), 2),
                                     "chromium_rss_mib": round(_chromium_rss_mib(), 1), "step": f.step,
@@ -433,6 +435,7 @@ def bench_clients(scenario: str = "random-walk", pages: int = 8, cycles: int = 1
 
     from playwright.sync_api import sync_playwright
 
+    from lab.heap import trim_heap
     from lab.server.app import start
     from lab.server.browser import launch
 
@@ -444,6 +447,7 @@ def bench_clients(scenario: str = "random-walk", pages: int = 8, cycles: int = 1
             _open_lab_page(browser, lab.url).close()  # warm: the first connection's one-time allocations
             time.sleep(3.0)
             gc.collect()
+            trim_heap()  # as the server's housekeeping does every 30 s: what is live, not the trim's phase
             rss0 = rss_mib()
             t0 = time.monotonic()
             opened = [_open_lab_page(browser, lab.url) for _ in range(pages)]
@@ -459,6 +463,7 @@ def bench_clients(scenario: str = "random-walk", pages: int = 8, cycles: int = 1
             browser.close()
             time.sleep(3.0)
             gc.collect()
+            trim_heap()
             rss1 = rss_mib()
             n = lab.runtime.frame.step
             time.sleep(2.0)
