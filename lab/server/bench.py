@@ -104,7 +104,22 @@ def _tids(pid: int | str) -> list[int]:
 
 def _chromium_cpu_s() -> float:
     """CPU seconds of this process's browser (every descendant process: chromium and playwright's driver)."""
-    return sum(_cpu_s(_tids(p), str(p)) for p in _descendants())
+    return sum(_chromium_cpu_by_kind().values())
+
+
+def _chromium_cpu_by_kind() -> dict[str, float]:
+    """CPU seconds of this process's browser by kind of process (chromium's ``--type=``): ``gpu`` (software
+    WebGL here: the 3D canvas's drawing), ``renderer`` (the page's JavaScript, layout, image decoding),
+    ``other`` (the browser process, utilities, playwright's driver)."""
+    out = {"gpu": 0.0, "renderer": 0.0, "other": 0.0}
+    for p in _descendants():
+        try:
+            cmd = Path(f"/proc/{p}/cmdline").read_bytes()
+        except OSError:
+            continue
+        kind = "gpu" if b"--type=gpu-process" in cmd else "renderer" if b"--type=renderer" in cmd else "other"
+        out[kind] += _cpu_s(_tids(p), str(p))
+    return out
 
 
 def pin(pids: list[int], cpu: int) -> int:
@@ -127,7 +142,9 @@ def _cpu_snapshot() -> dict[str, float]:
     loop = _cpu_s([ids["lab-loop"]]) if "lab-loop" in ids else 0.0
     dash = _cpu_s([ids["lab-dashboard"]]) if "lab-dashboard" in ids else 0.0
     t = os.times()
-    return {"loop": loop, "dashboard": dash, "process": t.user + t.system, "chromium": _chromium_cpu_s()}
+    by_kind = _chromium_cpu_by_kind()
+    return {"loop": loop, "dashboard": dash, "process": t.user + t.system, "chromium": sum(by_kind.values()),
+            **{f"chromium_{k}": v for k, v in by_kind.items()}}
 
 
 def _steps_per_s(rt: Runtime, seconds: float) -> float:
@@ -198,6 +215,8 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             out["cores_used_by_dashboard_thread"] = round(cpu["dashboard"], 2)
             out["cores_used_by_other_server_threads"] = round(cpu["process"] - cpu["loop"] - cpu["dashboard"], 2)
             out["cores_used_by_chromium"] = round(cpu["chromium"], 2)
+            for kind in ("gpu", "renderer", "other"):  # where the browser's share goes
+                out[f"cores_used_by_chromium_{kind}"] = round(cpu[f"chromium_{kind}"], 2)
             out["load_average_1min"] = round(os.getloadavg()[0], 2)
             out["loop_cpu_ms_per_step_one_client"] = round(cpu["loop"] * dt / max(f1.step - f0.step, 1) * 1e3, 3)
             n_imgs = page.locator("img[src^='blob:']").count()
@@ -407,10 +426,17 @@ def bench_soak(minutes: float, scenario: str = "ch3-shoot", seed: int = 0, sampl
         first = samples[0]
         at = min(samples, key=lambda s: abs(s["t_min"] - check_min))
         last = samples[-1]
+        i_at = samples.index(at)
+        at3 = float(np.median([s["rss_mib"] for s in samples[max(i_at - 1, 0):i_at + 2]]))
+        end3 = float(np.median([s["rss_mib"] for s in samples[-3:]]))
         out.update({
             "rss_start_mib": first["rss_mib"], "checkpoint_min": at["t_min"], "rss_checkpoint_mib": at["rss_mib"],
             "rss_end_mib": last["rss_mib"],
             "growth_checkpoint_to_end_pct": round(100 * (last["rss_mib"] - at["rss_mib"]) / at["rss_mib"], 2),
+            # one sample can fall on a transient (a learner's temporaries of 20-30 MiB for a moment): the median
+            # of three samples (the checkpoint's and its neighbours; the last three) reads the level
+            "rss_checkpoint_median3_mib": round(at3, 2), "rss_end_median3_mib": round(end3, 2),
+            "growth_checkpoint_to_end_median3_pct": round(100 * (end3 - at3) / at3, 2),
             "trials": last["trial"], "steps": last["step"],
             "steps_per_s": round((last["step"] - first["step"]) / max((last["t_min"] - first["t_min"]) * 60, 1e-9),
                                  1),
