@@ -9,6 +9,11 @@ velocities alone continues exactly only while nothing touches. So a :class:`Worl
   once ``every`` steps have passed since the last one;
 * the **inputs since** -- the wheel torques of every step and the world commands requested.
 
+The inputs are a history, so they are bounded (issue 14): after ``max_replay`` steps without a contact-free
+step (a robot stuck against a wall or the ball in random-walk kept 1,800 more a second in fast mode, without
+end) a keyframe is taken anyway; a world restored from it continues from a nearby state, and
+:meth:`WorldTracker.restore` says so by returning False.
+
 Restoring builds the world from its configuration, applies the keyframe and replays the inputs through the
 same :meth:`World.step`, so the result is the original's to the last bit (checked against the saved last
 snapshot). Measured: keyframes after resets were exact in 99 of 99 ch3 trials; in worlds with a ball a
@@ -89,9 +94,10 @@ class WorldTracker:
     :class:`~lab.sim.Simulation` calls :meth:`reset` after every ``world.reset``, :meth:`request` for
     every command and :meth:`step` with every step's torques."""
 
-    def __init__(self, world: World, every: int = 200, every_with_ball: int = 3000):
+    def __init__(self, world: World, every: int = 200, every_with_ball: int = 3000, max_replay: int = 20000):
         self.world = world
         self.every = every_with_ball if world.ball_body is not None else every
+        self.max_replay = max(int(max_replay), self.every)  # the inputs kept at most (about 2 MiB)
         self.reset()
 
     def reset(self) -> None:
@@ -104,7 +110,8 @@ class WorldTracker:
 
     def step(self, torques: Any) -> None:
         self.torques.append((float(torques[0]), float(torques[1])))
-        if len(self.torques) >= self.every and not self.world.space._get_arbiters():
+        n = len(self.torques)
+        if n >= self.every and (n >= self.max_replay or not self.world.space._get_arbiters()):
             self.reset()
 
     def state(self) -> dict[str, Any]:
