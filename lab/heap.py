@@ -5,7 +5,10 @@ defaults the RSS rose 72.9 -> 77.7 MiB over the run and was still rising, with t
 glibc's *dynamic* mmap threshold: a large block (a numpy temporary over 128 KiB) is first mapped on its own, and
 when it is freed glibc raises the threshold to its size, so every later block of that size comes from the heap,
 which the learner's mixed sizes then fragment. With the threshold fixed (``M_MMAP_THRESHOLD``, which also turns
-the dynamic rule off) the same run stayed at 72.5 -> 73.1 MiB. ``M_ARENA_MAX`` alone changed nothing.
+the dynamic rule off) the same run stayed at 72.5 -> 73.1 MiB (at 64 KiB) and 72.9 -> 73.3 (at 1 MiB).
+``M_ARENA_MAX`` alone changed nothing. Why 1 MiB and not lower: a block over the threshold is mapped and unmapped
+every time, so its pages fault in anew -- a camera-sized image (240 x 320 x 3, 230 kB) copied and blurred cost
+0.47 ms of CPU at 64 KiB, 0.34 ms at 256 KiB and 0.076 ms at 1 MiB, as with glibc's default (0.073 ms).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import os
 
 M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 M_MMAP_THRESHOLD = -3
-MMAP_THRESHOLD = 64 * 1024  # blocks of this size or more are mapped on their own and unmapped when freed
+MMAP_THRESHOLD = 1024 * 1024  # blocks of this size or more are mapped on their own and unmapped when freed
 
 
 def _libc() -> ctypes.CDLL | None:

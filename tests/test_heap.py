@@ -18,11 +18,11 @@ libc.free.argtypes = [ctypes.c_void_p]
 if sys.argv[1] == "tuned":
     from lab.heap import tune_heap
     assert tune_heap()
-size = 300_000  # over glibc's initial threshold (128 KiB) and over ours (64 KiB)
+size = 2_000_000  # over glibc's initial threshold (128 KiB) and over ours (1 MiB)
 base = libc.mallinfo2().hblks  # the blocks mapped on their own so far (the interpreter's)
 a = libc.malloc(size)
 first = libc.mallinfo2().hblks - base
-libc.free(a)  # glibc's dynamic rule now raises its threshold to 300,000
+libc.free(a)  # glibc's dynamic rule now raises its threshold to 2,000,000
 b = libc.malloc(size)
 print(first, libc.mallinfo2().hblks - base)
 libc.free(b)
