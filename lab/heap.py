@@ -14,13 +14,14 @@ every time, so its pages fault in anew -- a camera-sized image (240 x 320 x 3, 2
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 
-M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
-M_MMAP_THRESHOLD = -3
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
 MMAP_THRESHOLD = 1024 * 1024  # blocks of this size or more are mapped on their own and unmapped when freed
 
 
+@functools.cache
 def _libc() -> ctypes.CDLL | None:
     try:
         libc = ctypes.CDLL("libc.so.6")

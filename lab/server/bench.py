@@ -102,15 +102,11 @@ def _tids(pid: int | str) -> list[int]:
         return []
 
 
-def _chromium_cpu_s() -> float:
-    """CPU seconds of this process's browser (every descendant process: chromium and playwright's driver)."""
-    return sum(_chromium_cpu_by_kind().values())
-
-
 def _chromium_cpu_by_kind() -> dict[str, float]:
-    """CPU seconds of this process's browser by kind of process (chromium's ``--type=``): ``gpu`` (software
-    WebGL here: the 3D canvas's drawing), ``renderer`` (the page's JavaScript, layout, image decoding),
-    ``other`` (the browser process, utilities, playwright's driver)."""
+    """CPU seconds of this process's browser (every descendant process: chromium and playwright's driver) by
+    kind of process (chromium's ``--type=``): ``gpu`` (software WebGL here: the 3D canvas's drawing),
+    ``renderer`` (the page's JavaScript, layout, image decoding), ``other`` (the browser process, utilities,
+    playwright's driver)."""
     out = {"gpu": 0.0, "renderer": 0.0, "other": 0.0}
     for p in _descendants():
         try:
@@ -424,9 +420,8 @@ def bench_soak(minutes: float, scenario: str = "ch3-shoot", seed: int = 0, sampl
             alive = page.get_by_text("step").first.is_visible()
             browser.close()
         first = samples[0]
-        at = min(samples, key=lambda s: abs(s["t_min"] - check_min))
-        last = samples[-1]
-        i_at = samples.index(at)
+        i_at = min(range(len(samples)), key=lambda i: abs(samples[i]["t_min"] - check_min))
+        at, last = samples[i_at], samples[-1]
         at3 = float(np.median([s["rss_mib"] for s in samples[max(i_at - 1, 0):i_at + 2]]))
         end3 = float(np.median([s["rss_mib"] for s in samples[-3:]]))
         out.update({
