@@ -97,25 +97,39 @@ class WorldTracker:
     def __init__(self, world: World, every: int = 200, every_with_ball: int = 3000, max_replay: int = 20000):
         self.world = world
         self.every = every_with_ball if world.ball_body is not None else every
-        self.max_replay = max(int(max_replay), self.every)  # the inputs kept at most (about 2 MiB)
+        self.max_replay = max(int(max_replay), self.every)  # the inputs kept at most
+        # one array, grown by doubling up to the bound and kept across keyframes: a float pair per step as Python
+        # objects was 112 bytes each (2.2 MiB at the bound), long-lived small objects made between the
+        # dashboard's transient ones (issue 14); this is 16 bytes a step
+        self._buf = np.empty((min(self.max_replay, 4096), 2), float)
+        self.n = 0
         self.reset()
 
     def reset(self) -> None:
         self.key = keyframe(self.world)
-        self.torques: list[tuple[float, float]] = []
+        self.n = 0
         self.requests: list[tuple[int, Any]] = []  # (index of the step it precedes, command)
 
+    @property
+    def torques(self) -> np.ndarray:
+        """The wheel torques of the steps since the keyframe (a view, one row a step)."""
+        return self._buf[:self.n]
+
     def request(self, command: Any) -> None:
-        self.requests.append((len(self.torques), command))
+        self.requests.append((self.n, command))
 
     def step(self, torques: Any) -> None:
-        self.torques.append((float(torques[0]), float(torques[1])))
-        n = len(self.torques)
+        if self.n == len(self._buf):
+            grown = np.empty((min(2 * self.n, max(self.max_replay, self.n + 1)), 2), float)
+            grown[:self.n] = self._buf
+            self._buf = grown
+        self._buf[self.n] = float(torques[0]), float(torques[1])
+        self.n = n = self.n + 1
         if n >= self.every and (n >= self.max_replay or not self.world.space._get_arbiters()):
             self.reset()
 
     def state(self) -> dict[str, Any]:
-        return {"keyframe": self.key, "torques": np.array(self.torques, float).reshape(-1, 2),
+        return {"keyframe": self.key, "torques": self.torques.copy(),
                 "requests": list(self.requests), "final": self.world.snapshot}
 
     def restore(self, st: dict[str, Any]) -> bool:
@@ -133,6 +147,9 @@ class WorldTracker:
             if i < len(torques):
                 w.step((float(torques[i, 0]), float(torques[i, 1])))
         self.key = st["keyframe"]
-        self.torques = [(float(a), float(b)) for a, b in torques]
+        if len(torques) > len(self._buf):  # saved with a larger bound
+            self._buf = np.empty((len(torques), 2), float)
+        self._buf[:len(torques)] = torques
+        self.n = len(torques)
         self.requests = requests
         return w.snapshot == st["final"]
