@@ -59,6 +59,30 @@ def test_a_faint_but_significant_dependence_stays_multiplicative():
     assert c.p_value < 0.01 and 0 < c.statistic < 0.1 and c.compose == "multiplicative"
 
 
+def _dwelling(rng: np.random.Generator, n: int, labels: int, mean_stay: float) -> np.ndarray:
+    """A layer's dominant module over time: the robot stays in a region for a while (geometric stays)."""
+    out, i = np.empty(n, np.int64), 0
+    while i < n:
+        k = int(rng.geometric(1 / mean_stay))
+        out[i:i + k] = rng.integers(-1, labels)
+        i += k
+    return out
+
+
+def test_independent_layers_that_dwell_stay_multiplicative():
+    """Two independent layers whose outputs stay put for ~80 samples (the robot in one region): 3,000 samples
+    are only ~40 visits each, and their plug-in I is far above that of independent samples. The surrogates
+    shift B in time, keeping that structure: the layers come out independent; shuffled surrogates called
+    them dependent (statistic above 0.1)."""
+    rng = np.random.default_rng(5)
+    a, b = _dwelling(rng, 3000, 8, 80.0), _dwelling(rng, 3000, 8, 80.0)
+    c = choose(a, b)
+    assert c.compose == "multiplicative" and c.statistic < 0.1
+    # the same outputs in time order but linked (b follows a's region): still dependent
+    linked = np.where(rng.random(3000) < 0.7, (a * 3 + 1) % 11, b)
+    assert choose(a, linked).compose == "complementary"
+
+
 def auto_graph() -> LayerGraph:
     params = replace(P, auto_after=0, auto_samples=300, auto_every=1)
     specs = [LayerSpec("ball pers.", space="perspective/ball"), LayerSpec("other", space="omni/ball"),

@@ -7,13 +7,20 @@ the system acquires the output of one layer, it can predict the output of other 
 
 Our test (:func:`choose`): the two lower layers' outputs are their *dominant* modules, sampled over the
 experience (the active module with the highest goal state activation, or "none" when no module is active).
-The statistic is the mutual information I(A; B) of the two, less its mean under shuffling (the bias of a
-finite sample), as a share of the smaller entropy -- how much of one layer's output the other predicts, 0 for
-independent layers, 1 when one determines the other. Dependent (complementary) when this share reaches
-``threshold`` *and* I exceeds every shuffled value but a fraction ``alpha`` (a permutation test). The
-permutation test alone would not do: on a real robot nothing is exactly independent, and with thousands of
-samples the faintest dependence (the ball and the goal both tend to be out of view when the robot faces a wall)
-is significant; the threshold asks for a dependence large enough to be of use.
+The statistic is the mutual information I(A; B) of the two, less its mean under time-shifted surrogates (the
+bias of a finite sample), as a share of the smaller entropy -- how much of one layer's output the other
+predicts, 0 for independent layers, 1 when one determines the other. Dependent (complementary) when this share
+reaches ``threshold`` *and* I exceeds every surrogate's value but a fraction ``alpha``. The significance test
+alone would not do: on a real robot nothing is exactly independent, and with thousands of samples the faintest
+dependence (the ball and the goal both tend to be out of view when the robot faces a wall) is significant; the
+threshold asks for a dependence large enough to be of use.
+
+*Surrogates* (issue 17): the samples are a time series -- the robot stays in a region for many steps, so a few
+hundred visits make thousands of samples. A surrogate pairs A with B shifted in time (circularly, by at least a
+tenth of the record), which keeps each layer's own time structure and breaks only their link. Shuffling B, the
+first choice, destroys that structure too: its mean I is the bias of independent samples, far below that of
+so few visits, and two independent layers that dwell came out dependent (measured on ``ch5-robot-auto``: ball
+pers. x goal pers. at 0.12-0.18 on three seeds of ten with shuffles, 0.00-0.04 with shifts on seeds 0-4).
 """
 
 from __future__ import annotations
@@ -31,8 +38,8 @@ class Choice:
     statistic: float  # (I - mean shuffled I) / min(H_A, H_B)
     threshold: float
     mi_bits: float
-    mi_shuffled_bits: float  # mean over the shuffles
-    p_value: float  # share of shuffles (with the data itself) whose I reaches the data's
+    mi_shuffled_bits: float  # mean over the surrogates (B shifted in time)
+    p_value: float  # share of surrogates (with the data itself) whose I reaches the data's
     alpha: float
     samples: int
     h_a_bits: float
@@ -43,7 +50,8 @@ class Choice:
         sig = "significant" if self.p_value < self.alpha else "not significant"
         dep = "dependent" if self.compose == "complementary" else "independent"
         return (f"{dep}: normalised mutual information {self.statistic:.3f} {rel} threshold {self.threshold:g} "
-                f"(I = {self.mi_bits:.3f} bits, {self.mi_shuffled_bits:.3f} under shuffling, p = {self.p_value:.3g}, "
+                f"(I = {self.mi_bits:.3f} bits, {self.mi_shuffled_bits:.3f} with B shifted in time, "
+                f"p = {self.p_value:.3g}, "
                 f"{sig} at {self.alpha:g}; {self.samples} samples) -> {self.compose}")
 
     def as_dict(self) -> dict:
@@ -83,9 +91,9 @@ def mutual_information(a: np.ndarray, b: np.ndarray) -> float:
 
 def choose(a: np.ndarray, b: np.ndarray, threshold: float = 0.1, alpha: float = 0.01, shuffles: int = 200,
            seed: int = 0) -> Choice:
-    """The test of dependence of two lower layers' dominant modules (paired samples, any integer labels; -1 may
-    stand for "no active module"): complementary if dependent, multiplicative if independent (see the module
-    docstring)."""
+    """The test of dependence of two lower layers' dominant modules (paired samples in time order, any integer
+    labels; -1 may stand for "no active module"): complementary if dependent, multiplicative if independent
+    (see the module docstring); ``shuffles`` is the number of surrogates."""
     a, b = np.asarray(a), np.asarray(b)
     if a.shape != b.shape or a.ndim != 1:
         raise ValueError(f"paired samples of equal length needed, got shapes {a.shape} and {b.shape}")
@@ -97,7 +105,9 @@ def choose(a: np.ndarray, b: np.ndarray, threshold: float = 0.1, alpha: float = 
         return Choice("multiplicative", 0.0, threshold, 0.0, 0.0, 1.0, alpha, 0, 0.0, 0.0)
     mi = _mi(ca, na, cb, nb)
     rng = np.random.default_rng(seed)
-    sh = np.array([_mi(ca, na, rng.permutation(cb), nb) for _ in range(shuffles)])
+    lo = max(n // 10, 1)  # surrogates: B shifted circularly by lo .. n - lo samples (see the module docstring)
+    shifts = rng.integers(lo, max(n - lo, lo + 1), shuffles)
+    sh = np.array([_mi(ca, na, np.roll(cb, int(k)), nb) for k in shifts])
     p = float((1 + np.sum(sh >= mi - 1e-12)) / (1 + shuffles))
     low = min(ha, hb)
     stat = 0.0 if low <= 0 else max(mi - float(sh.mean()), 0.0) / low
