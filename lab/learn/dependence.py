@@ -19,8 +19,9 @@ threshold asks for a dependence large enough to be of use.
 hundred visits make thousands of samples. A surrogate pairs A with B shifted in time (circularly, by at least a
 tenth of the record), which keeps each layer's own time structure and breaks only their link. Shuffling B, the
 first choice, destroys that structure too: its mean I is the bias of independent samples, far below that of
-so few visits, and two independent layers that dwell came out dependent (measured on ``ch5-robot-auto``: ball
-pers. x goal pers. at 0.12-0.18 on three seeds of ten with shuffles, 0.00-0.04 with shifts on seeds 0-4).
+so few visits, and two independent layers that dwell came out dependent (measured on ``ch5-robot-auto``, seeds
+0-9: ball pers. x goal pers. above 0.1 on three seeds with shuffles -- 0.12, 0.13, 0.18 --, on one with shifts,
+0.15; the same-object pairs 0.28-0.44 with shifts).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class Choice:
     """The outcome of the test of dependence, with what it was decided on."""
 
     compose: str  # "complementary" (dependent) or "multiplicative" (independent)
-    statistic: float  # (I - mean shuffled I) / min(H_A, H_B)
+    statistic: float  # (I - mean surrogate I) / min(H_A, H_B)
     threshold: float
     mi_bits: float
     mi_shuffled_bits: float  # mean over the surrogates (B shifted in time)
