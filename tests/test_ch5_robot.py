@@ -187,6 +187,28 @@ def test_adding_the_goal_side_leaves_every_ball_side_array_as_it_was():
     assert g.state[4] is not None and g.g[3].size == 1  # the new layers run with the old ones
 
 
+def test_the_goal_side_is_added_above_a_stacked_layer():
+    """After the first phase's learning the ball side has grown a stacked layer (4.2.5); the addition removes
+    it first, so the new layers' inputs are counted without it (a 40,000-step run raised "its inputs must come
+    before it" here)."""
+    from lab.experiments.ch5_growth import added_specs, split
+
+    sc = load_scenario("ch5-robot-growth")
+    first, rest = split(sc.graph, "ball")
+    specs = first.specs()
+    g = LayerGraph(specs + [LayerSpec("layer 4", (len(specs) - 1,), declared=False)], [6, 6], 2, P)
+    assert g.stack_base() == len(specs) - 1
+    new = added_specs(sc.graph, g, rest)
+    names = [s.name for s in specs] + [s.name for s in new]
+    for s in new:
+        assert all(i < names.index(s.name) for i in s.inputs)
+    events = g.add_layers(new, [6, 6], 2)
+    assert [s.name for s in g.specs[:len(names)]] == names and "layer 4" not in [s.name for s in g.specs]
+    assert any("removed (stacked" in e for e in events if isinstance(e, str))
+    by = {s.name: s for s in g.specs}
+    assert [g.specs[i].name for i in by["ball x goal"].inputs] == ["ball pers.+omni.", "goal pers.+omni."]
+
+
 def test_a_short_growth_run_adds_the_goal_side_with_identical_ball_digests(tmp_path):
     from lab.experiments.base import RunContext
     from lab.experiments.ch5_growth import run

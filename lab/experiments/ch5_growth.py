@@ -77,10 +77,11 @@ def split(graph: GraphConfig, side: str) -> tuple[GraphConfig, list[str]]:
 
 
 def added_specs(graph: GraphConfig, current: LayerGraph, names: list[str]) -> list[LayerSpec]:
-    """The layers to add, their inputs as indices of the graph after the addition."""
+    """The layers to add, their inputs as indices of the graph after the addition -- which removes the layers
+    stacked above the declared ones first (:meth:`LayerGraph.add_layers`), so only the declared ones count."""
     full = {s.name: s for s in graph.specs()}
     order = [s.name for s in graph.specs()]
-    pos = {s.name: k for k, s in enumerate(current.specs)}
+    pos = {s.name: k for k, s in enumerate(current.specs[:current.stack_base() + 1])}
     out = []
     for n in names:
         pos[n] = len(pos)
