@@ -209,6 +209,32 @@ def test_the_goal_side_is_added_above_a_stacked_layer():
     assert [g.specs[i].name for i in by["ball x goal"].inputs] == ["ball pers.+omni.", "goal pers.+omni."]
 
 
+def test_the_grown_agent_runs_on_after_an_addition_above_a_stacked_layer():
+    """The agent's image spaces of the new bottom layers are registered where those layers are after the
+    stacked one is removed (they were registered one index too far: KeyError at the next step)."""
+    from lab.experiments.ch5_growth import added_specs, split, tasks
+    from lab.learn.ch5 import Ch5Agent
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot-growth")
+    first, rest = split(sc.graph, "ball")
+    t = tasks(sc)
+    (rng,) = seeded(1, 1)
+    agent = Ch5Agent(sc.learner, first, sc.initial, [t["ball"]], ["ball"], rng, drive="hierarchy", shadow=False)
+    graph = agent.hierarchy.graph
+    graph.add_layer()  # what 40,000 steps of the first phase had grown
+    assert not graph.specs[-1].declared
+    agent.add_layers(added_specs(sc.graph, graph, rest), [t["goal"]])
+    assert sorted(agent.hierarchy.spaces) == list(graph.bottoms)
+    assert {agent.hierarchy.spaces[b].key for b in graph.bottoms} == {
+        "perspective/ball", "omni/ball", "perspective/goal", "omni/goal"}
+    sim = Simulation(sc)
+    step = sim.reset()
+    agent.begin_trial(step)
+    for _ in range(5):
+        step = sim.step(agent.act(step))
+
+
 def test_a_short_growth_run_adds_the_goal_side_with_identical_ball_digests(tmp_path):
     from lab.experiments.base import RunContext
     from lab.experiments.ch5_growth import run

@@ -271,7 +271,7 @@ class HierarchyLearner:
     def add_layers(self, specs: Sequence[LayerSpec], tasks: Sequence[Ch5Task] = ()) -> list[ModuleEvent | str]:
         """5.6.3 (1): new layers on new state features while the graph runs (see
         :meth:`~lab.learn.graph.LayerGraph.add_layers`), and new tasks whose modules only the new layers get."""
-        k0 = len(self.graph.layers)
+        k0 = self.graph.stack_base() + 1  # where the new layers begin: the stacked ones are removed first
         spaces = image_spaces(specs, self.cfg)
         events = self.graph.add_layers(specs, [spaces[j].n for j in sorted(spaces)], self.n_actions)
         for j, sp in spaces.items():
