@@ -101,7 +101,7 @@ class WorldTracker:
         # one array, grown by doubling up to the bound and kept across keyframes: a float pair per step as Python
         # objects was 112 bytes each (2.2 MiB at the bound), long-lived small objects made between the
         # dashboard's transient ones (issue 14); this is 16 bytes a step
-        self._buf = np.empty((min(self.max_replay, 4096), 2), float)
+        self._buf = np.empty((max(min(self.max_replay, 4096), 1), 2), float)
         self.n = 0
         self.reset()
 
