@@ -90,11 +90,11 @@ def mutual_information(a: np.ndarray, b: np.ndarray) -> float:
     return _mi(ca, na, cb, nb)
 
 
-def choose(a: np.ndarray, b: np.ndarray, threshold: float = 0.1, alpha: float = 0.01, shuffles: int = 200,
+def choose(a: np.ndarray, b: np.ndarray, threshold: float = 0.1, alpha: float = 0.01, surrogates: int = 200,
            seed: int = 0) -> Choice:
     """The test of dependence of two lower layers' dominant modules (paired samples in time order, any integer
     labels; -1 may stand for "no active module"): complementary if dependent, multiplicative if independent
-    (see the module docstring); ``shuffles`` is the number of surrogates."""
+    (see the module docstring); ``surrogates`` is how many time-shifted copies of B the data is compared with."""
     a, b = np.asarray(a), np.asarray(b)
     if a.shape != b.shape or a.ndim != 1:
         raise ValueError(f"paired samples of equal length needed, got shapes {a.shape} and {b.shape}")
@@ -107,9 +107,9 @@ def choose(a: np.ndarray, b: np.ndarray, threshold: float = 0.1, alpha: float = 
     mi = _mi(ca, na, cb, nb)
     rng = np.random.default_rng(seed)
     lo = max(n // 10, 1)  # surrogates: B shifted circularly by lo .. n - lo samples (see the module docstring)
-    shifts = rng.integers(lo, max(n - lo, lo + 1), shuffles)
+    shifts = rng.integers(lo, max(n - lo, lo + 1), surrogates)
     sh = np.array([_mi(ca, na, np.roll(cb, int(k)), nb) for k in shifts])
-    p = float((1 + np.sum(sh >= mi - 1e-12)) / (1 + shuffles))
+    p = float((1 + np.sum(sh >= mi - 1e-12)) / (1 + surrogates))
     low = min(ha, hb)
     stat = 0.0 if low <= 0 else max(mi - float(sh.mean()), 0.0) / low
     dependent = stat >= threshold and p < alpha
