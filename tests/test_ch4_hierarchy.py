@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from lab.learn.cq import Contribution
@@ -401,3 +403,23 @@ def test_with_escalate_unable_a_higher_module_left_with_unable_commands_cannot_h
     s.unable = {0: {0}}  # module 1 is left to activate: layer 1 can handle it
     d = s.decide(h)
     assert d.able and d.active == (1, 0)
+
+
+def test_a_lower_modules_move_voids_what_the_layer_above_knew_of_it_unless_told_to_keep_it():
+    """4.2.4 step 7 under a higher layer: by default the layer above forgets lower module 1 as a state and as
+    an action when it moves its goal; with ``forget_on_move = False`` it keeps what it learned (and the
+    other lower modules' entries are untouched either way)."""
+    for forget in (True, False):
+        h = stub_hierarchy()
+        h.p = replace(h.p, forget_on_move=forget)
+        up = h.layers[1]
+        before = up.Q.copy()
+        ev = h.layers[0].move(1, 3)  # lower module 1 moves its goal from state 2 to state 3
+        h._changed(ev)
+        i = int(np.flatnonzero(up.state_keys == 1)[0])
+        assert before[0, i, 0] == 0.8 and before[0, 2, 1] == 0.64  # what the layer above knew of module 1
+        if forget:
+            assert up.Q[:, i, :].max() == 0.0 and up.Q[:, :, i].max() == 0.0
+        else:
+            np.testing.assert_array_equal(up.Q, before)
+        np.testing.assert_array_equal(up.Q[0, 0, 0], before[0, 0, 0])

@@ -113,6 +113,9 @@ class ModulesConfig:
     replay_sweeps: int = param(30, "Most batch sweeps of eq. 4.4 over those transitions (they stop earlier "
                                "when no value changes by more than 0.001).", lo=0, hi=10000)
     replay_on_move: bool = param(False, "Also retrain a moved module on the replay (else it keeps its values).")
+    forget_on_move: bool = param(True, "A lower module moved its goal (4.2.4 step 7): the layers above forget "
+                                 "what they learned about it, as a state and as an action (false: they keep it "
+                                 "and go on learning; a move is to a neighbouring state).")
     max_modules: int = param(200, "Most modules per layer.", lo=1, hi=10000)
     pattern_floor: float = param(0.5, "Lower goal state activations below this fraction of the strongest are "
                                  "left out of a higher layer's state.", lo=0.0, hi=1.0)
@@ -164,7 +167,7 @@ class ModulesConfig:
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
                                hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
-                               action_reading=self.action_reading,
+                               action_reading=self.action_reading, forget_on_move=self.forget_on_move,
                                layer_every=self.layer_every, record=self.record,
                                handle_threshold=self.handle_threshold)
 

@@ -73,6 +73,7 @@ class HierarchyParams:
     bottom_cap: int = 40  # most steps one bottom transition lasts
     reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
     action_reading: str = "region"  # how an uncommanded higher action is read: "region" or "policy" (Clock)
+    forget_on_move: bool = True  # a lower module's move voids what the layers above learned about it
     max_layers: int = 6  # most layers in all (declared and stacked)
     layer_every: int = 5000  # bottom steps between checks whether to add (or remove) a layer
     record: int = 5000  # transitions of the top layer's clock kept to grow a new layer on
@@ -515,7 +516,8 @@ class LayerGraph:
             if ev.kind == "added":
                 up.insert_keys(sk, ak)
             elif ev.kind == "moved":  # same id, another goal: the layer above learns about it afresh
-                up.forget_keys(sk, ak)
+                if self.p.forget_on_move:
+                    up.forget_keys(sk, ak)
                 self.clocks[u].forget(int(ak[0]))
             elif ev.kind == "deleted":
                 self.clocks[u].forget(int(ak[0]))
