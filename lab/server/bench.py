@@ -185,9 +185,7 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     frames = [0]
     try:
         with sync_playwright() as p:
-            browser = launch(p)
-            if pinned:
-                pin(_descendants(), 1)
+            browser = launch(p)  # pinned only once the page is up: see below
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.add_init_script(_DRAWS_JS)
             page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
@@ -196,8 +194,8 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
             page.locator("img[src^='blob:']").first.wait_for(timeout=30000)
             page.evaluate(_COUNTERS_JS)
-            if pinned:  # processes the browser started for the page
-                pin(_descendants(), 1)
+            if pinned:  # not before: a browser moved to one core while its GPU process starts leaves the
+                pin(_descendants(), 1)  # page unanswering for minutes (software WebGL's workers, issue 23)
             time.sleep(2.0)
             c0 = page.evaluate("() => ({...window.__lab})")
             w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
