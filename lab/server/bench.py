@@ -30,9 +30,17 @@ from lab.world.commands import MoveBall, MoveRobot
 
 # Installed before the page loads: a WebGL draw call marks the current animation frame as drawn, so that the
 # canvas's frame rate counts the frames the 3D view was rendered in (viser renders on demand: an idle page
-# still runs requestAnimationFrame at the display rate without drawing).
+# still runs requestAnimationFrame at the display rate without drawing). The websocket's batches are counted
+# in the page as the messages its main thread gets from viser's websocket worker: Playwright's own
+# ``framereceived`` events copy every frame (images and all) through the devtools pipe to its driver, which
+# runs on the browser's core and cost it about a tenth of that core (issue 23).
 _DRAWS_JS = """
 (() => {
+  window.__labWsBatches = 0;
+  const W = window.Worker;
+  if (W) window.Worker = class extends W {
+    constructor(...args) { super(...args); this.addEventListener('message', () => { window.__labWsBatches++; }); }
+  };
   window.__labDrew = false;
   for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
     if (!C) continue;
@@ -118,14 +126,16 @@ def _chromium_cpu_by_kind() -> dict[str, float]:
     return out
 
 
-def pin(pids: list[int], cpu: int) -> int:
-    """Pin every thread of some processes to one core (``sched_setaffinity`` per thread: on Linux it sets one
-    thread; threads and processes started later inherit their creator's); returns how many were pinned."""
+def pin(pids: list[int], cpu: int | set[int]) -> int:
+    """Pin every thread of some processes to one core (or a set of cores) (``sched_setaffinity`` per thread: on
+    Linux it sets one thread; threads and processes started later inherit their creator's); returns how many
+    were pinned."""
+    cpus = {cpu} if isinstance(cpu, int) else set(cpu)
     n = 0
     for pid in pids:
         for tid in _tids(pid):
             try:
-                os.sched_setaffinity(tid, {cpu})
+                os.sched_setaffinity(tid, cpus)
                 n += 1
             except OSError:  # the thread ended meanwhile
                 pass
@@ -156,22 +166,35 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     """See the module docstring. ``pinned``: the lab (every thread of this process) on core 0, the browser
     (chromium and playwright's driver) on core 1, so that the server's own cost shows apart from the
     browser's drawing (issue 23); both cores must exist and be allowed."""
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        raise UserError("lab bench --serve needs playwright: pip install -e '.[test]'") from None
-    from lab.server.app import start
-    from lab.server.browser import chromium_path, launch
+    import importlib.util
 
+    from lab.server.browser import chromium_path
+
+    if importlib.util.find_spec("playwright") is None:
+        raise UserError("lab bench --serve needs playwright: pip install -e '.[test]'")
     if chromium_path() is None:
         raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
     out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz,
                                          "pinned": "lab on core 0, browser on core 1" if pinned else "no"}
-    if pinned:
-        if not {0, 1} <= os.sched_getaffinity(0):
-            raise UserError(f"lab bench --serve --pin: needs cores 0 and 1, this process may use "
-                            f"{sorted(os.sched_getaffinity(0))}")
-        pin([os.getpid()], 0)
+    if not pinned:
+        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned)
+    allowed = os.sched_getaffinity(0)
+    if not {0, 1} <= allowed:
+        raise UserError(f"lab bench --serve --pin: needs cores 0 and 1, this process may use {sorted(allowed)}")
+    pin([os.getpid()], 0)
+    try:
+        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned)
+    finally:  # the next run (--runs N) starts where this one did
+        pin([os.getpid()], allowed)
+
+
+def _bench_serve(out: dict, scenario: str, seconds: float, rate_hz: float, clicks: int, seed: int,
+                 pinned: bool) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    from lab.server.app import start
+    from lab.server.browser import launch
+
     # 1. the loop alone
     rt = Runtime(scenario, seed, mode="fast").start()
     time.sleep(1.0)
@@ -182,13 +205,11 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     rt.stop()
     # 2. with the dashboard and one browser
     lab = start(scenario, port=0, seed=seed, mode="fast", rate_hz=rate_hz)
-    frames = [0]
     try:
         with sync_playwright() as p:
             browser = launch(p)  # pinned only once the page is up: see below
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.add_init_script(_DRAWS_JS)
-            page.on("websocket", lambda ws: ws.on("framereceived", lambda _: frames.__setitem__(0, frames[0] + 1)))
             page.goto(lab.url)
             page.locator("canvas:visible").first.wait_for(timeout=60000)
             page.get_by_role("tab", name="Cameras").click(timeout=60000)  # waits out the first render
@@ -197,12 +218,12 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             if pinned:  # not before: a browser moved to one core while its GPU process starts leaves the
                 pin(_descendants(), 1)  # page unanswering for minutes (software WebGL's workers, issue 23)
             time.sleep(2.0)
-            c0 = page.evaluate("() => ({...window.__lab})")
-            w0, r0, f0, t0 = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
+            c0 = page.evaluate("() => ({...window.__lab, ws: window.__labWsBatches})")
+            r0, f0, t0 = lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter()
             cpu0 = _cpu_snapshot()
             time.sleep(seconds)
-            c1 = page.evaluate("() => ({...window.__lab})")
-            w1, r1, f1, dt = frames[0], lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter() - t0
+            c1 = page.evaluate("() => ({...window.__lab, ws: window.__labWsBatches})")
+            r1, f1, dt = lab.dashboard.refreshes, lab.runtime.frame, time.perf_counter() - t0
             cpu1 = _cpu_snapshot()
             cpu = {k: (cpu1[k] - cpu0[k]) / dt for k in cpu0}
             out["cores_used_by_loop_thread"] = round(cpu["loop"], 2)
@@ -219,7 +240,7 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
             out["dashboard_pushes_per_s"] = round((r1 - r0) / dt, 1)
             out["dashboard_push_ms"] = round(lab.dashboard.refresh_s / max(lab.dashboard.refreshes, 1) * 1e3, 2)
             out.update(getattr(lab.dashboard, "cost", dict)())  # the push's own split
-            out["page_ws_messages_per_s"] = round((w1 - w0) / dt, 1)
+            out["page_ws_messages_per_s"] = round((c1["ws"] - c0["ws"]) / dt, 1)
             out["page_image_elements"] = n_imgs
             out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
             out["page_canvas_frames_per_s"] = round((c1["drawn"] - c0["drawn"]) / dt, 1)  # frames with a draw
