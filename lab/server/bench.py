@@ -32,8 +32,8 @@ from lab.world.commands import MoveBall, MoveRobot
 # canvas's frame rate counts the frames the 3D view was rendered in (viser renders on demand: an idle page
 # still runs requestAnimationFrame at the display rate without drawing). The websocket's batches are counted
 # in the page as the messages its main thread gets from viser's websocket worker: Playwright's own
-# ``framereceived`` events copy every frame (images and all) through the devtools pipe to its driver, which
-# runs on the browser's core and cost it about a tenth of that core (issue 23).
+# ``framereceived`` events copy every frame (images and all) through the devtools pipe to its driver on the
+# browser's core (issue 23; the counts agree, the saving was within the noise).
 _DRAWS_JS = """
 (() => {
   window.__labWsBatches = 0;
