@@ -18,6 +18,9 @@ libc.free.argtypes = [ctypes.c_void_p]
 if sys.argv[1] == "tuned":
     from lab.heap import tune_heap
     assert tune_heap()
+if sys.argv[1] == "training":
+    from lab.heap import TRAIN_MMAP_THRESHOLD, TRAIN_TRIM_THRESHOLD, tune_heap
+    assert tune_heap(TRAIN_MMAP_THRESHOLD, TRAIN_TRIM_THRESHOLD)
 size = 2_000_000  # over glibc's initial threshold (128 KiB) and over ours (1 MiB)
 base = libc.mallinfo2().hblks  # the blocks mapped on their own so far (the interpreter's)
 a = libc.malloc(size)
@@ -46,3 +49,11 @@ def test_large_block_mapped_again_after_free_once_tuned():
     assert _probe("plain") == (1, 0)
     # tuned: the threshold is fixed, so the second one is mapped too (and unmapped when freed)
     assert _probe("tuned") == (1, 1)
+
+
+def test_training_keeps_batch_sized_blocks_in_the_heap():
+    """The baselines' setting (issue 19): a 2 MB block, a batch of camera images, is never mapped on its own,
+    so a network's batches do not fault their pages in anew each time."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc only")
+    assert _probe("training") == (0, 0)

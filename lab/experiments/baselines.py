@@ -36,6 +36,7 @@ from lab.config import Scenario, param
 from lab.errors import UserError
 from lab.experiments import ch3
 from lab.experiments.base import RunContext, mean_of, pyplot, save_figure, write_csv, write_json
+from lab.heap import TRAIN_MMAP_THRESHOLD, TRAIN_TRIM_THRESHOLD, tune_heap
 from lab.provenance import provenance
 
 BUDGET = "trials"  # [run] trials bounds the ch. 3 learner; the baselines get its control steps
@@ -123,6 +124,7 @@ def train(name: str, steps: int, seed: int, cfg: BaselinesConfig, ctx: RunContex
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(cfg.torch_threads)
+    tune_heap(TRAIN_MMAP_THRESHOLD, TRAIN_TRIM_THRESHOLD)  # tensors of 1-2 MB every batch (lab.heap)
     algo_name, policy, env_id = LEARNERS[name]
     env = TrialLog(gym.make(env_id))
     algo = getattr(sb3, algo_name)
