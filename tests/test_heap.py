@@ -51,9 +51,23 @@ def test_large_block_mapped_again_after_free_once_tuned():
     assert _probe("tuned") == (1, 1)
 
 
+TRIM_PROBE = PROBE.split("size = ")[0] + r"""
+size = 8_000_000  # under the training mmap threshold: at the heap's top
+a = libc.malloc(size)
+before = libc.mallinfo2().arena
+libc.free(a)
+print(int(libc.mallinfo2().arena < before))  # 1: the heap's top was given back (trimmed) at the free
+"""
+
+
 def test_training_keeps_batch_sized_blocks_in_the_heap():
     """The baselines' setting (issue 19): a 2 MB block, a batch of camera images, is never mapped on its own,
-    so a network's batches do not fault their pages in anew each time."""
+    and a freed block at the heap's top is not trimmed away, so a network's batches do not fault their pages in
+    anew each time."""
     if not sys.platform.startswith("linux"):
         pytest.skip("glibc only")
     assert _probe("training") == (0, 0)
+    r = subprocess.run([sys.executable, "-c", TRIM_PROBE, "training"], capture_output=True, text=True, timeout=60,
+                       env={"PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["0"]  # kept: glibc's default trim threshold (128 KiB) would give it back
