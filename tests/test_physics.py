@@ -152,3 +152,37 @@ def test_control_period_is_fixed():
     for _ in range(10):
         s = w.step((0.5, 0.5))
     assert s.step == 10 and s.time == pytest.approx(0.3)
+
+
+def _corners(w) -> np.ndarray:
+    """The robot body's four corners in the world frame."""
+    b, rc = w.robot_body, w.robot_cfg
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * (rc.length / 2, rc.width / 2)
+    c, s = math.cos(b.angle), math.sin(b.angle)
+    return np.asarray(b.position) + local @ np.array([[c, s], [-s, c]])
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 30.0, 60.0])
+def test_a_robot_driven_into_a_wall_does_not_sink_into_it(heading_deg):
+    """Contacts are solved to millimetres: a robot pushing a wall at full torque sinks into it by less than 2 cm
+    at the impact and rests less than 5 mm deep (pymunk's default slop let it rest 10 cm deep at 60 deg)."""
+    w = world()
+    wall = w.field_cfg.width / 2 - 0.01 - 0.005  # the side wall's surface less the robot's rounded edge
+    w.reset(Pose(-1.0, wall - 0.3, math.radians(90.0 - heading_deg)), (-2.0, -1.0))
+    depth = []
+    for _ in range(150):
+        w.step((1.0, 1.0))
+        depth.append(float(_corners(w)[:, 1].max()) - wall)
+    assert max(depth) < 0.02 and depth[-1] < 0.005
+
+
+def test_a_robot_wedged_past_a_goal_post_backs_out():
+    """The pose a random walk once jammed in for good (seed 0, step ~92,000): inside the goal box against its
+    back, the rear corner sunk 3.5 cm past the right post's corner. Reversing must free it."""
+    w = world()
+    b = w.robot_body
+    b.position, b.angle = (2.685, -0.6506), 0.0222
+    w.space.reindex_shapes_for_body(b)
+    for _ in range(50):
+        s = w.step((-1.0, -1.0))
+    assert s.robot.x < 2.685 - 0.5

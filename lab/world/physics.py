@@ -52,6 +52,9 @@ class WorldSnapshot:
     events: tuple[str, ...]  # what happened during the last step: goal, touch, moved-ball, ...
 
 
+COLLISION_SLOP = 0.002  # m: the overlap of two shapes the solver leaves uncorrected
+
+
 class World:
     """The physics of one field. Owned by one loop; others read :attr:`snapshot`."""
 
@@ -76,6 +79,9 @@ class World:
         s = pymunk.Space()
         s.gravity = (0.0, 0.0)
         s.iterations = 10
+        # pymunk's default slop (0.1) is scaled for pixels; in metres it let the robot sink 10 cm into a wall
+        # uncorrected, and a robot that had sunk past a goal post's corner stayed wedged there for good
+        s.collision_slop = COLLISION_SLOP
         self.space = s
         for a, b in self.geometry.wall_segments:
             seg = pymunk.Segment(s.static_body, tuple(a), tuple(b), 0.01)
