@@ -111,8 +111,12 @@ def test_clicking_the_floor_and_dragging_the_gizmo_move_the_worlds_ball(page, la
     lab.runtime.call(MoveRobot(1.7, 1.2, 0.0))
     lab.runtime.call(MoveBall(-1.3, -0.8))
     f = lab.runtime.wait_for(lambda f: np.hypot(f.last.snapshot.ball[0] + 1.3, f.last.snapshot.ball[1] + 0.8) < 0.05)
-    time.sleep(0.6)  # the gizmo follows the ball at the dashboard's rate
+    time.sleep(0.6)  # the page draws the ball where it now is
     ball = np.array(f.last.snapshot.ball + (f.last.snapshot.ball_diameter / 2,))
+    assert lab.dashboard.field.handles is None  # no drag handle until the ball is clicked
+    page.mouse.click(*canvas_point(page, client.camera, ball))
+    wait_until(lambda: lab.dashboard.field.handles == "ball", what="the ball's drag handle")
+    time.sleep(0.6)  # the handle shown on the page
     grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
     dest = canvas_point(page, client.camera, ball + [0.9, 0.0, 0.0])
     page.mouse.move(*grab)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from lab.server.field3d import Billboard, boxes_mesh, floor_hit, quat_yaw, segme
 from lab.server.views import GenericView, view_for
 from lab.server.views.ch3 import Ch3View
 from lab.server.views.hierarchy import HierarchyView
+from lab.world.physics import Pose
 
 
 def test_state_borders_and_the_current_state_of_fig_3_7():
@@ -140,6 +142,37 @@ def test_clicks_on_a_camera_board_set_targets_and_on_the_floor_move_things(serve
     scene.floor_click = "place robot"
     scene._click(np.array([1.0, -3.0, 3.0]), np.array([0.0, 1.0, -1.0]) / np.sqrt(2))
     assert isinstance(sent[-1], MoveRobot) and sent[-1].x == pytest.approx(1.0)
+
+
+def test_a_click_on_the_ball_or_the_robot_shows_its_drag_handle_and_one_on_the_floor_hides_it(server):
+    """The gizmos are drawn only on demand (issue 23): hidden at first, a click on an object shows its own
+    (where it is) and hides the other's, a click on the floor hides it again and then moves the ball."""
+    from lab.config import load_scenario
+    from lab.runtime import build_session
+    from lab.server.field3d import FieldScene
+    from lab.world.commands import MoveBall
+
+    sent = []
+    scene = FieldScene(server, sent.append, lambda cam, xy: None)
+    sess = build_session("random-walk", seed=0)
+    scene.build(load_scenario("random-walk"))
+    assert not scene.ball_gizmo.visible and not scene.robot_gizmo.visible
+    sess.sim.world.reset(Pose(-1.0, 0.5, 0.0), (1.0, -0.5))
+    frame = SimpleNamespace(session=scene.session, last=SimpleNamespace(snapshot=sess.sim.world.snapshot),
+                            trail=np.zeros((0, 2)))
+    scene.update(frame, None, None)
+    down = np.array([0.0, 0.0, -1.0])
+    scene._click(np.array([1.0, -0.5, 3.0]), down)  # straight down onto the ball
+    assert scene.handles == "ball" and scene.ball_gizmo.visible and not scene.robot_gizmo.visible
+    assert tuple(scene.ball_gizmo.position[:2]) == pytest.approx((1.0, -0.5)) and sent == []
+    scene._click(np.array([-0.9, 0.55, 3.0]), down)  # onto the robot's body
+    assert scene.handles == "robot" and scene.robot_gizmo.visible and not scene.ball_gizmo.visible
+    assert tuple(scene.robot_gizmo.position[:2]) == pytest.approx((-1.0, 0.5)) and sent == []
+    scene._click(np.array([-0.7, 0.5, 3.0]), down)  # on the shown handle's arrows: kept
+    assert scene.handles == "robot" and sent == []
+    scene._click(np.array([0.0, 1.2, 3.0]), down)  # the floor: hidden, and the ball goes there
+    assert scene.handles is None and not scene.robot_gizmo.visible and not scene.ball_gizmo.visible
+    assert sent == [MoveBall(0.0, pytest.approx(1.2))]
 
 
 def test_hierarchy_view_says_when_a_higher_module_keeps_control(server):

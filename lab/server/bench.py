@@ -5,9 +5,10 @@
    steps per second, and what the page receives -- websocket message batches per second, camera-image
    updates per second seen in the page's DOM, the canvas's frames per second (animation frames in which WebGL
    drew) and the page's animation frames per second -- and how often the dashboard pushed a frame.
-3. Ball moves: clicks on the floor, and drags of the ball's gizmo (its x arrow, 0.5 m), each until the
-   world's ball is where the page put it: latency from the click (from the drag's last mouse move) to the
-   world, and the loop's share (from a command's submission to the published frame of the step that applied it).
+3. Ball moves: clicks on the floor, and drags of the ball's gizmo (shown by a click on the ball; its x arrow,
+   0.5 m), each until the world's ball is where the page put it: latency from the click (from the drag's last
+   mouse move) to the world, and the loop's share (from a command's submission to the published frame of the
+   step that applied it).
 
 The CPU each part used (the loop thread, the dashboard thread, the other server threads, chromium) and the
 loop's CPU per step with and without the page separate the server's own overhead from the competition for
@@ -282,9 +283,11 @@ def _ball_moves(lab, page, clicks: int, out: dict) -> None:
     for k in range(clicks):  # drag the ball's gizmo by its x arrow, 0.5 m either way
         lab.runtime.call(MoveRobot(1.7, 1.2, 0.0))  # the robot and its gizmo out of the way
         lab.runtime.call(MoveBall(-1.0 + 0.5 * (k % 2), -0.6))
-        time.sleep(0.5)  # the gizmo follows the ball at the dashboard's rate
+        time.sleep(0.5)  # the page draws the ball where it now is
         s = lab.runtime.frame.last.snapshot
         ball = np.array([s.ball[0], s.ball[1], s.ball_diameter / 2])
+        page.mouse.click(*canvas_point(page, client.camera, ball))  # the click that shows its drag handle
+        time.sleep(0.5)
         step = 0.5 if k % 2 == 0 else -0.5
         grab = canvas_point(page, client.camera, ball + [0.3, 0.0, 0.0])
         dest = canvas_point(page, client.camera, ball + [0.3 + step, 0.0, 0.0])

@@ -243,8 +243,9 @@ class Dashboard:
             self.motor_noise = gui.add_number("Motor noise (relative)", float(sc.noise.motor_sigma), step=0.05)
             self.motor_noise.on_update(_on_loop(lambda e: self._send(
                 wc.SetMotorNoise(float(self.motor_noise.value)), e, (self.motor_noise,))))
-            gui.add_markdown("Drag the ball's or the robot's gizmo in the 3D view (the robot's ring turns it), "
-                             "or click the floor. Changes apply at the next control step.")
+            gui.add_markdown("Click the ball or the robot in the 3D view to show its handle, then drag the "
+                             "handle (the robot's ring turns it); or click the floor. Changes apply at the next "
+                             "control step.")
         with tabs.add_tab("Record", viser.Icon.DEVICE_FLOPPY):
             self.record_path = gui.add_text("Recording name", default_recording_name(),
                                             hint=f"a file name ending in .rrd (no folders), saved in "

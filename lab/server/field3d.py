@@ -29,6 +29,7 @@ TRAIL = np.array([255, 235, 60], float)
 BILLBOARD_W = 1.6  # m, width of a camera billboard in the scene
 MATERIAL = "toon3"  # cheaper than "standard" in software WebGL
 JPEG_QUALITY = 80  # camera images in the GUI and on the boards: the same quality, so one encoding serves both
+HANDLE_SCALE = {"ball": 0.45, "robot": 0.6}  # m, the drag handles' size
 TRAIL_SEGMENTS = 100  # at most this many trail segments are sent (the recent path, subsampled)
 
 # One mesh per colour rather than one node per wall or line: a browser without a GPU (software WebGL) pays
@@ -88,6 +89,34 @@ def floor_hit(origin: np.ndarray, direction: np.ndarray, z: float = 0.0) -> np.n
     return None if t <= 0 else o + t * d
 
 
+def ray_sphere(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray, radius: float) -> float | None:
+    """The ray distance to the nearest point where a ray meets a sphere (None if it misses)."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    oc = o - np.asarray(centre, float)
+    b = float(oc @ d)
+    disc = b * b - (float(oc @ oc) - radius * radius)
+    if disc < 0.0:
+        return None
+    t = -b - math.sqrt(disc)
+    return t if t > 0.0 else None
+
+
+def ray_robot(origin: np.ndarray, direction: np.ndarray, x: float, y: float, heading: float,
+              length: float, width: float, height: float = 0.2) -> float | None:
+    """The ray distance to the robot's body (a box from the floor to ``height``, seen from above: its top or
+    the floor point under the ray at half height), None if it misses. A box in the robot's frame."""
+    for z in (height, height / 2):
+        p = floor_hit(origin, direction, z)
+        if p is None:
+            continue
+        c, s = math.cos(heading), math.sin(heading)
+        dx, dy = p[0] - x, p[1] - y
+        if abs(dx * c + dy * s) <= length / 2 and abs(-dx * s + dy * c) <= width / 2:
+            return float(np.linalg.norm(p - np.asarray(origin, float)))
+    return None
+
+
 @dataclass(frozen=True)
 class Billboard:
     """A camera image standing in the scene: a vertical plane facing -y, centred at `centre`."""
@@ -134,6 +163,12 @@ class FieldScene:
         self._diameter = None
         self._target_text = None
         self._heading = 0.0
+        self._pose: tuple[float, float, float] | None = None  # the robot and the ball as last drawn
+        self._ball: tuple[float, float, float] | None = None
+        self.handles: str | None = None
+        self.ball_gizmo = self.robot_gizmo = None
+        self.ball = None
+        self._robot_dims = (0.4, 0.36)
         # no shadows and no environment map: software WebGL (headless chromium) draws about 4x faster
         server.scene.configure_default_lights(cast_shadow=False)
         server.scene.configure_environment_map(None)
@@ -152,6 +187,7 @@ class FieldScene:
         for n in self._nodes:
             n.remove()
         self._nodes = []
+        self._pose = self._ball = None
         sc = self.server.scene
         fc, rc = scenario.field, scenario.robot
         g = build_field(fc)
@@ -210,15 +246,21 @@ class FieldScene:
             self.ball = sc.add_icosphere("/ball", radius=r, color=BALL, subdivisions=2, position=(0, 0, r),
                                           material=MATERIAL)
             add(self.ball)
-            self.ball_gizmo = sc.add_transform_controls("/gizmo/ball", scale=0.45, disable_rotations=True,
-                                                        active_axes=(True, True, False), depth_test=False,
+            self.ball_gizmo = sc.add_transform_controls("/gizmo/ball", scale=HANDLE_SCALE["ball"],
+                                                        disable_rotations=True, active_axes=(True, True, False),
+                                                        depth_test=False,
                                                         line_width=3.0)
+            self.ball_gizmo.visible = False
             add(self.ball_gizmo)
             self._drag(self.ball_gizmo, "ball")
-        self.robot_gizmo = sc.add_transform_controls("/gizmo/robot", scale=0.6, active_axes=(True, True, False),
-                                                     disable_sliders=True, depth_test=False, line_width=3.0)
+        self.robot_gizmo = sc.add_transform_controls("/gizmo/robot", scale=HANDLE_SCALE["robot"],
+                                                     active_axes=(True, True, False), disable_sliders=True,
+                                                     depth_test=False, line_width=3.0)
+        self.robot_gizmo.visible = False
         add(self.robot_gizmo)
         self._drag(self.robot_gizmo, "robot")
+        self.handles = None  # the drag handle shown: "ball", "robot" or None (see _click)
+        self._robot_dims = (rc.length, rc.width)
         self.target_label = sc.add_label("/field/target", "", position=(fc.length / 2, 0.0, 1.1), visible=False)
         add(self.target_label)
         # the camera images on boards behind the far side wall (click one to set a target centroid there)
@@ -257,7 +299,41 @@ class FieldScene:
             if phase == "end":
                 self.dragging.discard(what)
 
+    def show_handle(self, what: str | None) -> None:
+        """Show the drag handle (gizmo) of "ball" or "robot" where that object is, or none. Drawn only on
+        demand (issue 23): two transform gizmos cost a software-WebGL page about a fifth of its frame rate."""
+        self.handles = what
+        pose, ball = self._pose, self._ball
+        if self.robot_gizmo is not None:
+            if what == "robot" and pose is not None:
+                self.robot_gizmo.position = (pose[0], pose[1], 0.3)
+                self.robot_gizmo.wxyz = yaw_quat(pose[2])
+            self.robot_gizmo.visible = what == "robot"
+        if self.ball_gizmo is not None:
+            if what == "ball" and ball is not None:
+                self.ball_gizmo.position = ball
+            self.ball_gizmo.visible = what == "ball"
+
     def _click(self, origin: np.ndarray, direction: np.ndarray) -> None:
+        """A click on the ball or the robot shows its drag handle; on a camera board it sets a target; on
+        the floor it hides the handles and does what ``floor_click`` says."""
+        near = []
+        if self.ball is not None and self._ball is not None:
+            t = ray_sphere(origin, direction, np.array(self._ball), 1.3 * self._ball[2])
+            near += [(t, "ball")] if t is not None else []
+        if self._pose is not None:
+            t = ray_robot(origin, direction, *self._pose, *self._robot_dims)
+            near += [(t, "robot")] if t is not None else []
+        if near:
+            self.show_handle(min(near)[1])
+            return
+        if self.handles is not None:  # a click on the shown handle's arrows or ring keeps it, any other hides it
+            where = self._ball if self.handles == "ball" else self._pose
+            p = floor_hit(origin, direction, 0.1)
+            reach = HANDLE_SCALE[self.handles] * 1.1
+            if where is not None and p is not None and math.hypot(p[0] - where[0], p[1] - where[1]) < reach:
+                return
+            self.show_handle(None)
         hits = [(b.hit(origin, direction), name) for name, b in self.billboards.items()]
         hits = [(h, n) for h, n in hits if h is not None]
         p = floor_hit(origin, direction)
@@ -287,7 +363,8 @@ class FieldScene:
         q = yaw_quat(r.heading)
         out.set(self.robot, "position", (r.x, r.y, 0.0))
         out.set(self.robot, "wxyz", q)
-        if "robot" not in self.dragging:
+        self._pose = (r.x, r.y, r.heading)
+        if "robot" not in self.dragging and self.handles == "robot":
             out.set(self.robot_gizmo, "position", (r.x, r.y, 0.3))
             out.set(self.robot_gizmo, "wxyz", q)
         if self.ball is not None and s.ball is not None:
@@ -296,7 +373,8 @@ class FieldScene:
                 self._diameter = s.ball_diameter
                 out.set(self.ball, "radius", rad)
             out.set(self.ball, "position", (s.ball[0], s.ball[1], rad))
-            if "ball" not in self.dragging:
+            self._ball = (s.ball[0], s.ball[1], rad)
+            if "ball" not in self.dragging and self.handles == "ball":
                 out.set(self.ball_gizmo, "position", (s.ball[0], s.ball[1], rad))
         if len(f.trail) >= 2:
             step = math.ceil((len(f.trail) - 1) / TRAIL_SEGMENTS)
