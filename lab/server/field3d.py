@@ -168,7 +168,7 @@ class FieldScene:
         self.handles: str | None = None
         self.ball_gizmo = self.robot_gizmo = None
         self.ball = None
-        self._robot_dims = (0.4, 0.36)
+        self._robot_dims: tuple[float, float] | None = None  # (length, width), set with the robot by build
         # no shadows and no environment map: software WebGL (headless chromium) draws about 4x faster
         server.scene.configure_default_lights(cast_shadow=False)
         server.scene.configure_environment_map(None)
@@ -248,8 +248,7 @@ class FieldScene:
             add(self.ball)
             self.ball_gizmo = sc.add_transform_controls("/gizmo/ball", scale=HANDLE_SCALE["ball"],
                                                         disable_rotations=True, active_axes=(True, True, False),
-                                                        depth_test=False,
-                                                        line_width=3.0)
+                                                        depth_test=False, line_width=3.0)
             self.ball_gizmo.visible = False
             add(self.ball_gizmo)
             self._drag(self.ball_gizmo, "ball")
@@ -321,7 +320,7 @@ class FieldScene:
         if self.ball is not None and self._ball is not None:
             t = ray_sphere(origin, direction, np.array(self._ball), 1.3 * self._ball[2])
             near += [(t, "ball")] if t is not None else []
-        if self._pose is not None:
+        if self._pose is not None and self._robot_dims is not None:
             t = ray_robot(origin, direction, *self._pose, *self._robot_dims)
             near += [(t, "robot")] if t is not None else []
         if near:
