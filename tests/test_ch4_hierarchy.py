@@ -423,3 +423,23 @@ def test_a_lower_modules_move_voids_what_the_layer_above_knew_of_it_unless_told_
         else:
             np.testing.assert_array_equal(up.Q, before)
         np.testing.assert_array_equal(up.Q[0, 0, 0], before[0, 0, 0])
+
+
+def test_with_no_return_a_higher_module_does_not_command_the_region_the_robot_just_left():
+    """Issue 22: the robot moves from bottom module 1's region into module 2's; the layer-1 module's a* there
+    names module 1 (back where it came from) before module 0. Without ``no_return`` it activates module 1
+    (the two-region cycle traced on ch4-navigate seed 1); with it, module 0."""
+    for no_return, lower in ((False, 1), (True, 0)):
+        h = stub_hierarchy()
+        up = h.layers[1]
+        up.Q[0, 2] = [0.5, 0.64, 0.0]
+        up.refresh()
+        s = TaskStrategy(P.handle_threshold, no_return=no_return)
+        s.target = Contribution.one(0)
+        situate(h, 2)  # at bottom module 1's goal: its region
+        s.decide(h)
+        situate(h, 4)  # in module 2's region now
+        d = s.decide(h)
+        assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
+        assert d.active == (lower, 0), no_return
+        assert s._came.get(0) == 1  # the region it came from

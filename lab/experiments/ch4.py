@@ -418,6 +418,7 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
 # keys that change only the reaching task (phase 2), not what the exploration learns
 REACH_ONLY_KEYS = frozenset({"learner.handle_threshold", "learner.stall_steps", "learner.commit",
                              "learner.able_commands", "learner.escalate_unable", "learner.command_floor",
+                             "learner.no_return",
                              "learner.epsilon", "learner.reached"}) \
     | {f"reach.{k}" for k in ("starts", "max_steps", "start_x", "start_y", "start_heading_deg", "showcase")}
 

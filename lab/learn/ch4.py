@@ -149,6 +149,8 @@ class ModulesConfig:
                                  "activation is at least this (the largest component of its eq. 4.2 policy among "
                                  "them), if any is left; 0: any lower module. A softer able_commands.",
                                  lo=0.0, hi=1.0)
+    no_return: bool = param(False, "Issue 22: a higher module does not activate the lower module of the region "
+                            "the robot just came from (the most active one before the present one).")
     escalate_unable: bool = param(False, "4.2.6: a higher module whose every lower module to activate was found "
                                   "unable (stall_steps) cannot handle the situation either: the search goes on "
                                   "to the layer above; false: it activates its unable goal module again.")
@@ -222,7 +224,7 @@ class Ch4Agent:
         self.h = Hierarchy(self.space.n, len(self.torques), cfg.hierarchy_params())
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit,
                                      able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable,
-                                     command_floor=cfg.command_floor)
+                                     command_floor=cfg.command_floor, no_return=cfg.no_return)
         self.walk = GridWalk(explore, self.torques, rng)
         self.epsilon = cfg.epsilon
         self.learning = True  # learn and distribute while exploring
@@ -448,7 +450,8 @@ class Ch4Agent:
                 "last_torques": self.last_torques.copy(), "events": list(self.events),
                 "strategy": {"unable": {k: sorted(v) for k, v in self.strategy.unable.items()},
                              "region": self.strategy._region, "watch": self.strategy._watch,
-                             "hold": self.strategy._hold, "control": self._control}}
+                             "hold": self.strategy._hold, "control": self._control,
+                             "dominant": self.strategy._dominant, "came": self.strategy._came}}
 
     def restore(self, state: dict[str, Any]) -> None:
         def obs_of(o):
@@ -475,3 +478,5 @@ class Ch4Agent:
             self.strategy._watch = None if st["watch"] is None else tuple(st["watch"])
             self.strategy._hold = None if st["hold"] is None else tuple(st["hold"])
             self._control = None if st["control"] is None else tuple(st["control"])
+            self.strategy._dominant = {int(k): int(v) for k, v in st.get("dominant", {}).items()}
+            self.strategy._came = {int(k): int(v) for k, v in st.get("came", {}).items()}

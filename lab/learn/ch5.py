@@ -248,7 +248,9 @@ class HierarchyLearner:
                          auto_samples=cfg.auto_samples, auto_every=cfg.auto_every,
                          auto_threshold=cfg.auto_threshold)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
-        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True)
+        self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True,
+                                     able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable,
+                                     command_floor=cfg.command_floor, no_return=cfg.no_return)
         self.tasks: list[Ch5Task] = []
         self.task: str | None = None
         self.decision = None

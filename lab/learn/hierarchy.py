@@ -121,8 +121,11 @@ class TaskStrategy:
 
     def __init__(self, threshold: float, stall: int = 0, progress: float = 0.01, commit: bool = False,
                  strict: bool = False, able_commands: bool = False, escalate_unable: bool = False,
-                 command_floor: float = 0.0):
+                 command_floor: float = 0.0, no_return: bool = False):
         self.threshold = threshold
+        self.no_return = no_return  # a higher module does not command the lower module of the region just left
+        self._dominant: dict[int, int] = {}  # layer -> id of its most active module now
+        self._came: dict[int, int] = {}  # layer -> id of the most active module before it
         self.command_floor = command_floor  # a higher module commands only lower modules with g >= this
         self.escalate_unable = escalate_unable  # a higher module left with only unable commands cannot handle
         self.able_commands = able_commands  # a higher module commands only lower modules that can handle
@@ -154,6 +157,7 @@ class TaskStrategy:
         self._region = None
         self._watch = None
         self._hold = None
+        self._dominant, self._came = {}, {}
 
     def _region_changed(self, h: LayerGraph) -> None:
         """The robot entered the region of another bottom module: every module may be able again."""
@@ -335,9 +339,29 @@ class TaskStrategy:
         hit = np.flatnonzero(layer.action_keys == akey)
         return int(hit[0]) if hit.size else 0
 
+    def _track_dominant(self, h: LayerGraph) -> None:
+        """Each layer's most active module now and the one before it: the region the robot came from, which
+        with ``no_return`` a higher module does not activate (our choice; the thesis's strategy says nothing of
+        it). Why (issue 22, after the world's contacts were fixed): a higher layer's Q is read from random
+        motion, and the largest component of a* other than the dominant module can point back where the robot
+        came from; from bottom module 6's region the layer-1 task module commanded module 22, from 22's it
+        commanded 6, and the robots of ch4-navigate seed 1 crept along that boundary into a wall (16 of 50
+        reached). Leaving the region just left out of the choice breaks every two-region cycle whatever the
+        world: seeds 0-4 reached 50 / 50 / 50 / 50 / 49 of 50 (without: 50 / 16 / 50 / 48 / 34)."""
+        for k, layer in enumerate(h.layers):
+            g = h.g[k] if k < len(h.g) else np.zeros(0)
+            if not g.size or g.size != layer.n_modules:
+                continue
+            d = int(layer.ids[int(np.argmax(g))])
+            old = self._dominant.get(k)
+            if old is not None and old != d:
+                self._came[k] = old
+            self._dominant[k] = d
+
     def decide(self, h: LayerGraph) -> Decision:
         L = len(h.layers)
         self._region_changed(h)
+        self._track_dominant(h)
         chain: list[Escalation] = []
         cand: list[int] = []
         handled = None
@@ -393,7 +417,10 @@ class TaskStrategy:
                 fallback = None if spec.compose == "single" else self._goal_action(h, k, m)
                 can = g_lower >= self.threshold if self.able_commands else \
                     (g_lower >= self.command_floor if self.command_floor > 0 else None)
-                choice, a_star = self.command(layer, m, p, g_lower, unable, dominant, fallback, can)
+                out = unable
+                if self.no_return:  # not back to the region the robot just came from
+                    out = unable | np.concatenate([h.layers[i].ids == self._came.get(i, -1) for i in spec.inputs])
+                choice, a_star = self.command(layer, m, p, g_lower, out, dominant, fallback, can)
                 if int(layer.goal_part[m]) >= 0 and layer.at_goal(np.array([_nearest(p)]))[m, 0]:
                     choice = fallback  # at a marginal goal (5.5.1): its input's task module finishes the task
                 seg = h.clocks[k].seg
