@@ -443,3 +443,22 @@ def test_with_no_return_a_higher_module_does_not_command_the_region_the_robot_ju
         assert [(e.layer, e.activated) for e in d.chain] == [(0, False), (1, True)]
         assert d.active == (lower, 0), no_return
         assert s._came.get(0) == 1  # the region it came from
+
+
+def test_a_frame_that_sees_nothing_keeps_the_region_and_what_was_found_unable():
+    """Issue 22 (noise cell, ``miss_prob`` 0.05): a missed frame (every bottom g 0) is no move into another
+    region; it used to clear the stall rule's findings every ~20 steps. A real region change still does."""
+    h = stub_hierarchy()
+    s = TaskStrategy(P.handle_threshold, stall=5)
+    situate(h, 4)
+    s._region_changed(h)
+    assert s._region == 2
+    s.unable = {0: {0}}
+    h.prev = None  # the object missed in this frame
+    h.refresh()
+    assert not h.g[0].any()
+    s._region_changed(h)
+    assert s._region == 2 and s.unable == {0: {0}}
+    situate(h, 2)  # bottom module 1's region
+    s._region_changed(h)
+    assert s._region == 1 and s.unable == {}

@@ -160,12 +160,18 @@ class TaskStrategy:
         self._dominant, self._came = {}, {}
 
     def _region_changed(self, h: LayerGraph) -> None:
-        """The robot entered the region of another bottom module: every module may be able again."""
+        """The robot entered the region of another bottom module: every module may be able again. A bottom
+        layer that sees nothing now (every g 0: the object missed in this frame) keeps its region -- else one
+        missed frame (issue 22's noise cell: ``miss_prob`` 0.05) cleared what the stall rule had found."""
         regions = []
-        for b in h.bottoms:
+        before = self._region if isinstance(self._region, tuple) else (self._region,)
+        for n, b in enumerate(h.bottoms):
             g = h.g[b]
             bottom = h.layers[b]
-            regions.append(int(bottom.ids[int(np.argmax(g))]) if g.size and g.size == bottom.n_modules else None)
+            if g.size and g.size == bottom.n_modules and g.max() <= 0.0:
+                regions.append(before[n] if n < len(before) else None)
+            else:
+                regions.append(int(bottom.ids[int(np.argmax(g))]) if g.size and g.size == bottom.n_modules else None)
         region = regions[0] if len(regions) == 1 else tuple(regions)
         if region != self._region:
             self._region = region
@@ -350,7 +356,7 @@ class TaskStrategy:
         world: seeds 0-4 reached 50 / 50 / 50 / 50 / 49 of 50 (without: 50 / 16 / 50 / 48 / 34)."""
         for k, layer in enumerate(h.layers):
             g = h.g[k] if k < len(h.g) else np.zeros(0)
-            if not g.size or g.size != layer.n_modules:
+            if not g.size or g.size != layer.n_modules or g.max() <= 0.0:  # nothing seen: no region
                 continue
             d = int(layer.ids[int(np.argmax(g))])
             old = self._dominant.get(k)
