@@ -55,6 +55,16 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _nonnegative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
+    return v
+
+
 def _seed_range(text: str) -> list[int]:
     try:
         if "-" in text:
@@ -116,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario of --soak (default ch3-shoot), --clients or --serve (default random-walk)")
     b.add_argument("--pin", action="store_true",
                    help="with --serve: the lab on core 0 and the browser on core 1 (the server's own share)")
+    b.add_argument("--settle", type=_nonnegative_float, default=20.0, metavar="SECONDS",
+                   help="with --serve: measure the page again this long after the first window (default 20; 0: not)")
 
     v = sub.add_parser("serve", help="serve the live dashboard on http://127.0.0.1:8080")
     v.add_argument("--scenario", default=None, help="the scenario to start with")
@@ -355,7 +367,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from lab.server.bench import bench_serve
 
         def once() -> dict:
-            return bench_serve(args.scenario or "random-walk", pinned=args.pin)
+            return bench_serve(args.scenario or "random-walk", pinned=args.pin, settle_s=args.settle)
     else:
         from lab.bench import bench
 

@@ -163,10 +163,13 @@ def _steps_per_s(rt: Runtime, seconds: float) -> float:
 
 
 def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: float = 15.0, clicks: int = 12,
-                seed: int = 0, pinned: bool = False) -> dict:
+                seed: int = 0, pinned: bool = False, settle_s: float = 20.0) -> dict:
     """See the module docstring. ``pinned``: the lab (every thread of this process) on core 0, the browser
     (chromium and playwright's driver) on core 1, so that the server's own cost shows apart from the
-    browser's drawing (issue 23); both cores must exist and be allowed."""
+    browser's drawing (issue 23); both cores must exist and be allowed. ``settle_s``: the page's rates and the
+    loop's share are measured again (``*_settled``) in a second window of ``seconds`` that starts this long
+    after the first ends -- a page that has run for half a minute, as a user's does, apart from its first
+    seconds (0: no second window)."""
     import importlib.util
 
     from lab.server.browser import chromium_path
@@ -176,21 +179,22 @@ def bench_serve(scenario: str = "random-walk", seconds: float = 8.0, rate_hz: fl
     if chromium_path() is None:
         raise UserError("lab bench --serve needs chromium: apt-get install -y chromium")
     out: dict[str, float | int | str] = {"scenario": scenario, "seconds": seconds, "dashboard_rate_hz": rate_hz,
+                                         "settle_s": settle_s,
                                          "pinned": "lab on core 0, browser on core 1" if pinned else "no"}
     if not pinned:
-        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned)
+        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned, settle_s)
     allowed = os.sched_getaffinity(0)
     if not {0, 1} <= allowed:
         raise UserError(f"lab bench --serve --pin: needs cores 0 and 1, this process may use {sorted(allowed)}")
     pin([os.getpid()], 0)
     try:
-        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned)
+        return _bench_serve(out, scenario, seconds, rate_hz, clicks, seed, pinned, settle_s)
     finally:  # the next run (--runs N) starts where this one did
         pin([os.getpid()], allowed)
 
 
 def _bench_serve(out: dict, scenario: str, seconds: float, rate_hz: float, clicks: int, seed: int,
-                 pinned: bool) -> dict:
+                 pinned: bool, settle_s: float = 0.0) -> dict:
     from playwright.sync_api import sync_playwright
 
     from lab.server.app import start
@@ -246,6 +250,17 @@ def _bench_serve(out: dict, scenario: str, seconds: float, rate_hz: float, click
             out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
             out["page_canvas_frames_per_s"] = round((c1["drawn"] - c0["drawn"]) / dt, 1)  # frames with a draw
             out["page_animation_frames_per_s"] = round((c1["raf"] - c0["raf"]) / dt, 1)  # the page's own rate
+            if settle_s > 0:  # the same page once it has run a while
+                time.sleep(settle_s)
+                c0, f0, t0 = page.evaluate("() => ({...window.__lab})"), lab.runtime.frame, time.perf_counter()
+                time.sleep(seconds)
+                c1, f1, dt = page.evaluate("() => ({...window.__lab})"), lab.runtime.frame, time.perf_counter() - t0
+                out["steps_per_s_one_client_settled"] = round((f1.step - f0.step) / dt, 1)
+                out["client_over_no_client_settled"] = round(
+                    out["steps_per_s_one_client_settled"] / out["steps_per_s_no_client"], 3)
+                out["page_image_updates_per_s_each_settled"] = round(
+                    (c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
+                out["page_canvas_frames_per_s_settled"] = round((c1["drawn"] - c0["drawn"]) / dt, 1)
             # 3. ball moves by floor clicks and gizmo drags
             try:
                 _ball_moves(lab, page, clicks, out)
