@@ -162,6 +162,9 @@ def test_ch4_round_trip_while_pursuing_a_target(tmp_path):
     save_learner(tmp_path / "p.npz", agent, sc, 0, {"steps": 3060, "trials": 0})
     other = ch4.make_agent(sc, np.random.default_rng(5))
     other.restore(load_learner(tmp_path / "p.npz")[0])
+    assert agent.strategy._came  # regions the robot came from (no_return), kept in the file
+    assert other.strategy.save_progress() == agent.strategy.save_progress()
+    assert (other.strategy._came, other.strategy._dominant) == (agent.strategy._came, agent.strategy._dominant)
     w2 = ToyWorld(1)
     w2.bearing, w2.dist = world.bearing, world.dist
     assert np.array_equal(drive(agent, world, 500), drive(other, w2, 500))

@@ -448,10 +448,7 @@ class Ch4Agent:
                 "target_obs": obs_state(self.target_obs), "step_count": self.step_count,
                 "last_action": None if la is None else (la.idx.copy(), la.w.copy()),
                 "last_torques": self.last_torques.copy(), "events": list(self.events),
-                "strategy": {"unable": {k: sorted(v) for k, v in self.strategy.unable.items()},
-                             "region": self.strategy._region, "watch": self.strategy._watch,
-                             "hold": self.strategy._hold, "control": self._control,
-                             "dominant": self.strategy._dominant, "came": self.strategy._came}}
+                "strategy": {**self.strategy.save_progress(), "control": self._control}}
 
     def restore(self, state: dict[str, Any]) -> None:
         def obs_of(o):
@@ -473,10 +470,5 @@ class Ch4Agent:
         self.events = deque(state["events"], maxlen=50)
         st = state.get("strategy")  # the task strategy's progress (a target pursued when it was saved)
         if st is not None:
-            self.strategy.unable = {int(k): set(v) for k, v in st["unable"].items()}
-            self.strategy._region = st["region"]
-            self.strategy._watch = None if st["watch"] is None else tuple(st["watch"])
-            self.strategy._hold = None if st["hold"] is None else tuple(st["hold"])
+            self.strategy.restore_progress(st)
             self._control = None if st["control"] is None else tuple(st["control"])
-            self.strategy._dominant = {int(k): int(v) for k, v in st.get("dominant", {}).items()}
-            self.strategy._came = {int(k): int(v) for k, v in st.get("came", {}).items()}

@@ -310,10 +310,7 @@ class HierarchyLearner:
         return d.action, bool(d.able and d.action is not None)
 
     def save(self) -> dict[str, Any]:
-        s = self.strategy
-        return {"graph": self.graph.save(), "task": self.task,
-                "strategy": {"unable": {int(k): sorted(v) for k, v in s.unable.items()}, "region": s._region,
-                             "watch": s._watch, "hold": s._hold, "hold_able": s._hold_able}}
+        return {"graph": self.graph.save(), "task": self.task, "strategy": self.strategy.save_progress()}
 
     def restore(self, st: dict[str, Any]) -> None:
         self.graph.restore(st["graph"])
@@ -323,13 +320,8 @@ class HierarchyLearner:
             t = next(x for x in self.tasks if x.name == st["task"])
             self.task = t.name
             self.strategy.targets = dict(self._graph_task(t).targets)
-        s, ss = self.strategy, st.get("strategy")
-        if ss is not None:  # the strategy's progress: unable modules, region, stall watch, held module
-            s.unable = {int(k): set(v) for k, v in ss["unable"].items()}
-            s._region = tuple(ss["region"]) if isinstance(ss["region"], (list, tuple)) else ss["region"]
-            s._watch = None if ss["watch"] is None else tuple(ss["watch"])
-            s._hold = None if ss["hold"] is None else tuple(ss["hold"])
-            s._hold_able = bool(ss["hold_able"])
+        if st.get("strategy") is not None:  # the strategy's progress: unable modules, region, stall watch, ...
+            self.strategy.restore_progress(st["strategy"])
 
 
 class MonolithicLearner:

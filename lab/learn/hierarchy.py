@@ -159,6 +159,24 @@ class TaskStrategy:
         self._hold = None
         self._dominant, self._came = {}, {}
 
+    def save_progress(self) -> dict[str, Any]:
+        """What the strategy found while pursuing the current target (for a saved learner)."""
+        return {"unable": {int(k): sorted(v) for k, v in self.unable.items()}, "region": self._region,
+                "watch": self._watch, "hold": self._hold, "hold_able": self._hold_able,
+                "dominant": dict(self._dominant), "came": dict(self._came)}
+
+    def restore_progress(self, st: dict[str, Any]) -> None:
+        """The inverse of :meth:`save_progress` (keys a file from before a key existed lacks keep their reset
+        values)."""
+        self.unable = {int(k): set(v) for k, v in st["unable"].items()}
+        r = st["region"]
+        self._region = tuple(r) if isinstance(r, (list, tuple)) else r
+        self._watch = None if st["watch"] is None else tuple(st["watch"])
+        self._hold = None if st["hold"] is None else tuple(st["hold"])
+        self._hold_able = bool(st.get("hold_able", False))
+        self._dominant = {int(k): int(v) for k, v in st.get("dominant", {}).items()}
+        self._came = {int(k): int(v) for k, v in st.get("came", {}).items()}
+
     def _region_changed(self, h: LayerGraph) -> None:
         """The robot entered the region of another bottom module: every module may be able again. A bottom
         layer that sees nothing now (every g 0: the object missed in this frame) keeps its region -- else one
