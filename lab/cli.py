@@ -45,24 +45,23 @@ def _port(text: str) -> int:
     return v
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return v
+def _number(ok, what: str):
+    """An argparse type: a finite number for which ``ok`` holds, else "must be <what>"."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if v != v or v == float("inf") or not ok(v):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {what}")
+        return v
+
+    return parse
 
 
-def _nonnegative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
-    return v
+_positive_float = _number(lambda v: v > 0, "a positive number")
+_nonnegative_float = _number(lambda v: v >= 0, "a number >= 0")
 
 
 def _seed_range(text: str) -> list[int]:

@@ -178,18 +178,12 @@ class TaskStrategy:
         self._came = {int(k): int(v) for k, v in st.get("came", {}).items()}
 
     def _region_changed(self, h: LayerGraph) -> None:
-        """The robot entered the region of another bottom module: every module may be able again. A bottom
-        layer that sees nothing now (every g 0: the object missed in this frame) keeps its region -- else one
-        missed frame (issue 22's noise cell: ``miss_prob`` 0.05) cleared what the stall rule had found."""
-        regions = []
-        before = self._region if isinstance(self._region, tuple) else (self._region,)
-        for n, b in enumerate(h.bottoms):
-            g = h.g[b]
-            bottom = h.layers[b]
-            if g.size and g.size == bottom.n_modules and g.max() <= 0.0:
-                regions.append(before[n] if n < len(before) else None)
-            else:
-                regions.append(int(bottom.ids[int(np.argmax(g))]) if g.size and g.size == bottom.n_modules else None)
+        """The robot entered the region of another bottom module (the most active one, see
+        :meth:`_track_dominant`): every module may be able again. A bottom layer that sees nothing now (every g
+        0: the object missed in this frame) keeps its region -- else one missed frame (issue 22's noise cell:
+        ``miss_prob`` 0.05) cleared what the stall rule had found."""
+        self._track_dominant(h)
+        regions = [self._dominant.get(b) for b in h.bottoms]
         region = regions[0] if len(regions) == 1 else tuple(regions)
         if region != self._region:
             self._region = region
@@ -385,7 +379,6 @@ class TaskStrategy:
     def decide(self, h: LayerGraph) -> Decision:
         L = len(h.layers)
         self._region_changed(h)
-        self._track_dominant(h)
         chain: list[Escalation] = []
         cand: list[int] = []
         handled = None

@@ -240,27 +240,20 @@ def _bench_serve(out: dict, scenario: str, seconds: float, rate_hz: float, click
             out["load_average_1min"] = round(os.getloadavg()[0], 2)
             out["loop_cpu_ms_per_step_one_client"] = round(cpu["loop"] * dt / max(f1.step - f0.step, 1) * 1e3, 3)
             n_imgs = page.locator("img[src^='blob:']").count()
-            out["steps_per_s_one_client"] = round((f1.step - f0.step) / dt, 1)
-            out["client_over_no_client"] = round(out["steps_per_s_one_client"] / out["steps_per_s_no_client"], 3)
+            out.update(_window(c0, c1, f0, f1, dt, n_imgs, out["steps_per_s_no_client"]))
             out["dashboard_pushes_per_s"] = round((r1 - r0) / dt, 1)
             out["dashboard_push_ms"] = round(lab.dashboard.refresh_s / max(lab.dashboard.refreshes, 1) * 1e3, 2)
             out.update(getattr(lab.dashboard, "cost", dict)())  # the push's own split
             out["page_ws_messages_per_s"] = round((c1["ws"] - c0["ws"]) / dt, 1)
             out["page_image_elements"] = n_imgs
-            out["page_image_updates_per_s_each"] = round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
-            out["page_canvas_frames_per_s"] = round((c1["drawn"] - c0["drawn"]) / dt, 1)  # frames with a draw
             out["page_animation_frames_per_s"] = round((c1["raf"] - c0["raf"]) / dt, 1)  # the page's own rate
             if settle_s > 0:  # the same page once it has run a while
                 time.sleep(settle_s)
                 c0, f0, t0 = page.evaluate("() => ({...window.__lab})"), lab.runtime.frame, time.perf_counter()
                 time.sleep(seconds)
                 c1, f1, dt = page.evaluate("() => ({...window.__lab})"), lab.runtime.frame, time.perf_counter() - t0
-                out["steps_per_s_one_client_settled"] = round((f1.step - f0.step) / dt, 1)
-                out["client_over_no_client_settled"] = round(
-                    out["steps_per_s_one_client_settled"] / out["steps_per_s_no_client"], 3)
-                out["page_image_updates_per_s_each_settled"] = round(
-                    (c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1)
-                out["page_canvas_frames_per_s_settled"] = round((c1["drawn"] - c0["drawn"]) / dt, 1)
+                out.update({f"{k}_settled": v for k, v in
+                            _window(c0, c1, f0, f1, dt, n_imgs, out["steps_per_s_no_client"]).items()})
             # 3. ball moves by floor clicks and gizmo drags
             try:
                 _ball_moves(lab, page, clicks, out)
@@ -272,6 +265,15 @@ def _bench_serve(out: dict, scenario: str, seconds: float, rate_hz: float, click
     out["targets"] = ("page >= 10 Hz: image updates and websocket batches; loop >= 75 % of no-client steps/s; "
                       "dragged ball in the world within 100 ms")
     return out
+
+
+def _window(c0: dict, c1: dict, f0, f1, dt: float, n_imgs: int, no_client: float) -> dict[str, float]:
+    """One measured window: the loop's steps per second and share, the page's image updates (each) and the
+    canvas's frames with a draw, per second, from the page's counters and the frames at its ends."""
+    steps = round((f1.step - f0.step) / dt, 1)
+    return {"steps_per_s_one_client": steps, "client_over_no_client": round(steps / no_client, 3),
+            "page_image_updates_per_s_each": round((c1["imgs"] - c0["imgs"]) / dt / max(n_imgs, 1), 1),
+            "page_canvas_frames_per_s": round((c1["drawn"] - c0["drawn"]) / dt, 1)}
 
 
 def _ball_moves(lab, page, clicks: int, out: dict) -> None:
