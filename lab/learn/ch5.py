@@ -401,7 +401,10 @@ class MonolithicLearner:
                 seg = (self.prev, a0, 0)
             seg = (seg[0], seg[1], seg[2] + 1)
             self.seg = seg
-            if nearest_state(s0) != nearest_state(seg[0]) or seg[2] >= self.cfg.bottom_cap:
+            changed = nearest_state(s0) != nearest_state(seg[0])
+            if not changed and seg[2] >= self.cfg.bottom_cap and self.cfg.capped == "drop":
+                self.seg = None  # as LayerGraph's bottom layers (graph._ends): not learned, begun again here
+            elif changed or seg[2] >= self.cfg.bottom_cap:
                 self.layer.learn(seg[0], seg[1], s0, remember=self.cfg.sweep_every > 0)
                 self.seg = None
         elif s0 is None or a0 is None:
