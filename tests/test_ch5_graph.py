@@ -251,3 +251,22 @@ def _at(x: float) -> Contribution:
     if t < 1e-9:
         return Contribution.one(i)
     return Contribution(np.array([i, i + 1]), np.array([1 - t, t]))
+
+
+@pytest.mark.parametrize("capped, learned", [("self", [(3, 3), (3, 4)]), ("drop", [(3, 4)])])
+def test_a_capped_bottom_transition_in_its_own_state_is_learned_as_a_stay_or_dropped(capped, learned):
+    """Issue 22: a state crossed slower than ``bottom_cap`` steps. With "self" the cut transition is learned as
+    s -> s (driving on looks like staying); with "drop" it is not learned and begins again, so the only
+    transition learned is the one out of the state."""
+    from dataclasses import replace
+
+    g = LayerGraph([LayerSpec("ball", space="perspective/ball")], [8], 2, replace(P, bottom_cap=40, capped=capped))
+    calls = []
+    layer = g.layers[0]
+    learn = layer.learn
+    layer.learn = lambda s, a, s2, *args, **kw: (calls.append((int(s.idx[np.argmax(s.w)]),
+                                                               int(s2.idx[np.argmax(s2.w)]))),
+                                                 learn(s, a, s2, *args, **kw))
+    for k in range(52):  # 50 steps inside state 3 (x < 3.5), then into state 4's half
+        g.observe_all([_at(3.0 + 0.009 * k if k < 50 else 3.6)], Contribution.one(1))
+    assert calls == learned
