@@ -104,6 +104,22 @@ def test_requests_apply_at_the_next_step_boundary():
     assert {"moved-ball", "moved-robot"} <= set(s.events)
 
 
+def test_a_reset_voids_the_moves_requested_before_it_but_not_other_changes():
+    """A trial's placement is the reset's: a ball move queued at the last step of the learning stage must not
+    teleport the ball at the first step of the next start (it did, in ch5-robot's task stage)."""
+    w = world()
+    w.reset(Pose(0.0, 0.0, 0.0), (1.0, 1.0))
+    w.request(cmd.MoveBall(-1.0, -1.0))
+    w.request(cmd.MoveRobot(1.0, 0.5, math.pi))
+    w.request(cmd.SetFriction(0.5))
+    w.reset(Pose(-1.0, 0.0, 0.0), (0.5, 0.0))
+    s = w.step((0.0, 0.0))
+    assert s.ball == pytest.approx((0.5, 0.0), abs=1e-3)
+    assert (s.robot.x, s.robot.y) == pytest.approx((-1.0, 0.0), abs=1e-3)
+    assert "moved-ball" not in s.events and "moved-robot" not in s.events
+    assert "friction" in " ".join(s.events)
+
+
 def test_ball_diameter_and_friction_change_while_running():
     w = world()
     w.reset(Pose(-1.0, 0.0, 0.0), (0.0, 0.0))

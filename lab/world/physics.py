@@ -149,7 +149,9 @@ class World:
         raise UserError("[placement]: no robot/ball placement satisfies min_separation; widen the ranges")
 
     def reset(self, robot: Pose | None = None, ball: tuple[float, float] | None = None) -> WorldSnapshot:
-        """Start a trial: place robot and ball (drawn from [placement] where not given), zero velocities."""
+        """Start a trial: place robot and ball (drawn from [placement] where not given), zero velocities. A move
+        of either requested before the reset and not yet applied is void (the reset places both)."""
+        self._pending = [c for c in self._pending if not isinstance(c, (cmd.MoveBall, cmd.MoveRobot))]
         if robot is None or (ball is None and self.ball_cfg.enabled):
             r, b = self.sample_placement()
             robot = robot or r
