@@ -253,20 +253,23 @@ def _at(x: float) -> Contribution:
     return Contribution(np.array([i, i + 1]), np.array([1 - t, t]))
 
 
-@pytest.mark.parametrize("capped, learned", [("self", [(3, 3), (3, 4)]), ("drop", [(3, 4)])])
-def test_a_capped_bottom_transition_in_its_own_state_is_learned_as_a_stay_or_dropped(capped, learned):
-    """Issue 22: a state crossed slower than ``bottom_cap`` steps. With "self" the cut transition is learned as
-    s -> s (driving on looks like staying); with "drop" it is not learned and begins again, so the only
-    transition learned is the one out of the state."""
+@pytest.mark.parametrize("capped", ["self", "undiscounted"])
+def test_a_capped_bottom_transition_in_its_own_state_is_discounted_or_not(capped):
+    """Issue 22: a state crossed slower than ``bottom_cap`` steps is learned as s -> s. "self" discounts it by
+    gamma like a change of state (driving on is valued below the state itself); "undiscounted" does not, as
+    gamma is per change of state: Q(s, a) moves towards V(s) itself."""
     from dataclasses import replace
 
-    g = LayerGraph([LayerSpec("ball", space="perspective/ball")], [8], 2, replace(P, bottom_cap=40, capped=capped))
-    calls = []
+    params = replace(P, bottom=LayerParams(replay=0, gamma=0.5), bottom_cap=40, capped=capped)
+    g = LayerGraph([LayerSpec("ball", space="perspective/ball")], [8], 2, params)
     layer = g.layers[0]
-    learn = layer.learn
-    layer.learn = lambda s, a, s2, *args, **kw: (calls.append((int(s.idx[np.argmax(s.w)]),
-                                                               int(s2.idx[np.argmax(s2.w)]))),
-                                                 learn(s, a, s2, *args, **kw))
-    for k in range(52):  # 50 steps inside state 3 (x < 3.5), then into state 4's half
-        g.observe_all([_at(3.0 + 0.009 * k if k < 50 else 3.6)], Contribution.one(1))
-    assert calls == learned
+    g.assign_tasks([Task("ball", {0: Contribution.one(4)})])
+    layer.Q[0, 3, 0] = 0.5  # V(3) = 0.5 through action 0
+    layer.refresh()
+    for k in range(41):  # 41 observations: 40 steps inside state 3 (x < 3.5) with action 1, then the cap
+        g.observe_all([_at(3.0 + 0.009 * k)], Contribution.one(1))
+    gamma, alpha = layer.p.gamma, layer.p.alpha
+    v_next = (1 - 0.36) * 0.5  # s' = x 3.36: weight 0.64 on state 3 (V 0.5), 0.36 on state 4 (V 0)
+    want = alpha * (gamma if capped == "self" else 1.0) * v_next
+    assert layer.Q[0, 3, 1] == pytest.approx(want, rel=1e-6)
+    assert layer.Q[0, 3, 0] == 0.5

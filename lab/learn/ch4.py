@@ -124,9 +124,10 @@ class ModulesConfig:
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
     bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
                             "representative state or the action changes).", lo=1, hi=100000)
-    capped: str = param("self", "Issue 22: a bottom transition cut by bottom_cap while the nearest state has "
-                        "not changed: 'self' (learned as a transition to the same state) or 'drop' (not "
-                        "learned: the transition starts again from there).", choices=("self", "drop"))
+    capped: str = param("self", "Issue 22: a bottom transition cut by bottom_cap while its nearest state has "
+                        "not changed: 'self' (learned as a transition to the same state, discounted by gamma) "
+                        "or 'undiscounted' (learned as s -> s without the discount: gamma is per change of "
+                        "state, and none happened).", choices=("self", "undiscounted"))
     action_reading: str = param("region", "Issue 22: how a higher layer reads the action executed while no "
                                 "higher module commands: 'region' (the lower module whose region the robot "
                                 "moved into, Fig. 5.2) or 'policy' (the lower module whose policy the motion "

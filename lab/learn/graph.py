@@ -71,7 +71,7 @@ class HierarchyParams:
     hysteresis: float = 0.02  # the dominant lower module changes only if another's g is this much higher
     hold_cap: int = 300  # most bottom steps one higher action lasts
     bottom_cap: int = 40  # most steps one bottom transition lasts
-    capped: str = "self"  # a capped transition still in its state: "self" (learned as s -> s) or "drop"
+    capped: str = "self"  # a capped transition still in its state: "self" or "undiscounted" (see Ch4Config)
     reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
     action_reading: str = "region"  # how an uncommanded higher action is read: "region" or "policy" (Clock)
     forget_on_move: bool = True  # a lower module's move voids what the layers above learned about it
@@ -259,19 +259,9 @@ def nearest_state(c: Contribution) -> int:
     return int(c.idx[np.argmax(c.w)])
 
 
-def _ends(start: Contribution, now: Contribution, length: int, p: HierarchyParams, restart) -> bool:
-    """Whether a bottom transition that began at ``start`` ends at ``now`` after ``length`` steps: the nearest
-    state changed, or ``bottom_cap`` steps passed. A capped one still in its state is learned as s -> s
-    (``capped = "self"``), or with ``"drop"`` not learned at all: ``restart()`` begins it again from here, so
-    that crossing a state slower than the cap is learned as the transition out of it, not as a stay (issue 22)."""
-    if nearest_state(now) != nearest_state(start):
-        return True
-    if length < p.bottom_cap:
-        return False
-    if p.capped == "drop":
-        restart()
-        return False
-    return True
+def stayed(start: Contribution, now: Contribution) -> bool:
+    """A bottom transition cut by ``bottom_cap`` while still in the state it began in (issue 22)."""
+    return nearest_state(now) == nearest_state(start)
 
 
 def _same(a: Contribution, b: Contribution) -> bool:
@@ -384,7 +374,10 @@ class LayerGraph:
                 agree[b] = self._agreement(layer, self.prevs[j], a0)
             if learn and self._bottom_tick(j, s0, a0):
                 seg = self.segs[j]
-                layer.learn(seg.start, seg.action, s0)
+                if self.p.capped == "undiscounted" and stayed(seg.start, s0):
+                    layer.learn(seg.start, seg.action, s0, remember=False, gamma=1.0)
+                else:
+                    layer.learn(seg.start, seg.action, s0)
                 self.segs[j] = None
                 if distribute:
                     ev = layer.distribute(s0)
@@ -487,7 +480,7 @@ class LayerGraph:
             seg = BottomSegment(prev, a0)
         self.segs[j] = seg
         seg.length += 1
-        return _ends(seg.start, s0, seg.length, self.p, lambda: self.segs.__setitem__(j, None))
+        return nearest_state(s0) != nearest_state(seg.start) or seg.length >= self.p.bottom_cap
 
     def _learn_higher(self, k: int, tr: Transition, distribute: bool) -> list[ModuleEvent | str]:
         layer = self.layers[k]
