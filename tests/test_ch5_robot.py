@@ -253,7 +253,7 @@ def test_the_live_growth_adds_the_layers_while_it_runs():
     from lab.experiments.ch5_growth import make_agent
     from lab.sim import Simulation, seeded
 
-    sc = load_scenario("ch5-robot-growth", ["run.steps=60"])
+    sc = load_scenario("ch5-robot-growth", ["run.steps=60", "growth.live_first_steps=0"])
     sim = Simulation(sc)
     (rng,) = seeded(1, 1)
     a = make_agent(sc, rng)
@@ -265,6 +265,8 @@ def test_the_live_growth_adds_the_layers_while_it_runs():
         counts.append(len(a.snapshot().layers))
     assert counts[0] == 4 and counts[-1] == 10 and counts.index(10) == 29  # added at step 30 of 60 x 0.5
     assert any("layer goal pers. added" in e for e in a.events)
+    live = load_scenario("ch5-robot-growth", ["run.steps=60", "growth.live_first_steps=45"])
+    assert make_agent(live, rng).grow_at[0] == 45  # live, the addition need not wait for the headless phase 1
 
 
 def test_the_dashboard_shows_table_5_1_live():

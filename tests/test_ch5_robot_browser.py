@@ -23,7 +23,7 @@ def growing_agent(scenario, sim, rng):
     from lab.experiments import ch5_growth
 
     agent = ch5_growth.make_agent(scenario, rng)
-    agent.grow_at = (GROW_AT, *agent.grow_at[1:])  # the goal side is added at step 60 (not after 40,000)
+    agent.grow_at = (GROW_AT, *agent.grow_at[1:])  # the goal side is added at step 60 (not after 20,000)
     return agent, ""
 
 

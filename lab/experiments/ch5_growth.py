@@ -53,6 +53,8 @@ class GrowthConfig:
     max_steps: int = param(600, "Control steps allowed per reaching start.", lo=1, hi=1000000)
     side: str = param("ball", "The object whose layers exist from the start (the others are added).",
                       choices=("ball", "goal"))
+    live_first_steps: int = param(20000, "`lab serve`: the steps of random motion before the other side is "
+                                  "added live (0: first_share of [run] steps, as headless).", lo=0, hi=10000000)
 
 
 SECTIONS = {**ch5_robot.SECTIONS, "growth": GrowthConfig}
@@ -150,7 +152,7 @@ def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:
     (walk_rng,) = seeded(int(rng.integers(2 ** 31)), 1)
     agent.walk = GridWalk(scenario.explore, agent.torques, walk_rng)
     other = "goal" if g.side == "ball" else "ball"
-    agent.grow_at = (int(round(scenario.run.steps * g.first_share)),
+    agent.grow_at = (g.live_first_steps or int(round(scenario.run.steps * g.first_share)),
                      added_specs(scenario.graph, agent.hierarchy.graph, rest), [t[other]])
     return agent
 
