@@ -253,14 +253,13 @@ def _at(x: float) -> Contribution:
     return Contribution(np.array([i, i + 1]), np.array([1 - t, t]))
 
 
-@pytest.mark.parametrize("capped", ["self", "undiscounted"])
-def test_a_capped_bottom_transition_in_its_own_state_is_discounted_or_not(capped):
-    """Issue 22: a state crossed slower than ``bottom_cap`` steps is learned as s -> s. "self" discounts it by
-    gamma like a change of state (driving on is valued below the state itself); "undiscounted" does not, as
-    gamma is per change of state: Q(s, a) moves towards V(s) itself."""
+def test_a_capped_bottom_transition_in_its_own_state_is_learned_as_a_discounted_stay():
+    """A state crossed slower than ``bottom_cap`` steps: the cut transition is learned as s -> s, discounted by
+    gamma like a change of state (issue 22: two other readings, not discounting it or not learning it, were
+    measured and not kept -- scenarios/README.md, "Capped transitions")."""
     from dataclasses import replace
 
-    params = replace(P, bottom=LayerParams(replay=0, gamma=0.5), bottom_cap=40, capped=capped)
+    params = replace(P, bottom=LayerParams(replay=0, gamma=0.5), bottom_cap=40)
     g = LayerGraph([LayerSpec("ball", space="perspective/ball")], [8], 2, params)
     layer = g.layers[0]
     g.assign_tasks([Task("ball", {0: Contribution.one(4)})])
@@ -268,8 +267,6 @@ def test_a_capped_bottom_transition_in_its_own_state_is_discounted_or_not(capped
     layer.refresh()
     for k in range(41):  # 41 observations: 40 steps inside state 3 (x < 3.5) with action 1, then the cap
         g.observe_all([_at(3.0 + 0.009 * k)], Contribution.one(1))
-    gamma, alpha = layer.p.gamma, layer.p.alpha
     v_next = (1 - 0.36) * 0.5  # s' = x 3.36: weight 0.64 on state 3 (V 0.5), 0.36 on state 4 (V 0)
-    want = alpha * (gamma if capped == "self" else 1.0) * v_next
-    assert layer.Q[0, 3, 1] == pytest.approx(want, rel=1e-6)
+    assert layer.Q[0, 3, 1] == pytest.approx(layer.p.alpha * 0.5 * v_next, rel=1e-6)
     assert layer.Q[0, 3, 0] == 0.5

@@ -124,10 +124,6 @@ class ModulesConfig:
     hold_cap: int = param(300, "Most bottom steps a higher layer's action lasts.", lo=1, hi=100000)
     bottom_cap: int = param(40, "Most steps a bottom transition lasts (it ends when the nearest "
                             "representative state or the action changes).", lo=1, hi=100000)
-    capped: str = param("self", "Issue 22: a bottom transition cut by bottom_cap while its nearest state has "
-                        "not changed: 'self' (learned as a transition to the same state, discounted by gamma) "
-                        "or 'undiscounted' (learned as s -> s without the discount: gamma is per change of "
-                        "state, and none happened).", choices=("self", "undiscounted"))
     action_reading: str = param("region", "Issue 22: how a higher layer reads the action executed while no "
                                 "higher module commands: 'region' (the lower module whose region the robot "
                                 "moved into, Fig. 5.2) or 'policy' (the lower module whose policy the motion "
@@ -172,7 +168,6 @@ class ModulesConfig:
                              min_visits=self.min_visits_higher, add_min_visits=self.min_visits_higher, **common)
         return HierarchyParams(bottom=bottom, higher=higher, pattern_floor=self.pattern_floor,
                                hysteresis=self.hysteresis, hold_cap=self.hold_cap, bottom_cap=self.bottom_cap,
-                               capped=self.capped,
                                reached_activation=self.reached_activation, max_layers=self.max_layers,
                                action_reading=self.action_reading, forget_on_move=self.forget_on_move,
                                layer_every=self.layer_every, record=self.record,

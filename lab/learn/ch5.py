@@ -31,7 +31,7 @@ from lab.errors import UserError
 from lab.learn import snapshots as snap
 from lab.learn.ch4 import ModulesConfig
 from lab.learn.cq import Contribution, multilinear
-from lab.learn.graph import COMPOSITIONS, LayerGraph, LayerSpec, Task, check_graph, nearest_state, order_graph, stayed
+from lab.learn.graph import COMPOSITIONS, LayerGraph, LayerSpec, Task, check_graph, nearest_state, order_graph
 from lab.learn.hierarchy import TaskStrategy
 from lab.learn.modules import Layer, ModuleEvent
 from lab.learn.spaces import STRIDE, ImageSpace, state_keys
@@ -402,10 +402,7 @@ class MonolithicLearner:
             seg = (seg[0], seg[1], seg[2] + 1)
             self.seg = seg
             if nearest_state(s0) != nearest_state(seg[0]) or seg[2] >= self.cfg.bottom_cap:
-                if self.cfg.capped == "undiscounted" and stayed(seg[0], s0):  # as LayerGraph's bottom layers
-                    self.layer.learn(seg[0], seg[1], s0, remember=False, gamma=1.0)
-                else:
-                    self.layer.learn(seg[0], seg[1], s0, remember=self.cfg.sweep_every > 0)
+                self.layer.learn(seg[0], seg[1], s0, remember=self.cfg.sweep_every > 0)
                 self.seg = None
         elif s0 is None or a0 is None:
             self.seg = None

@@ -71,7 +71,6 @@ class HierarchyParams:
     hysteresis: float = 0.02  # the dominant lower module changes only if another's g is this much higher
     hold_cap: int = 300  # most bottom steps one higher action lasts
     bottom_cap: int = 40  # most steps one bottom transition lasts
-    capped: str = "self"  # a capped transition still in its state: "self" or "undiscounted" (see Ch4Config)
     reached_activation: float = 0.9  # a commanded lower module with g above this has reached its goal
     action_reading: str = "region"  # how an uncommanded higher action is read: "region" or "policy" (Clock)
     forget_on_move: bool = True  # a lower module's move voids what the layers above learned about it
@@ -259,11 +258,6 @@ def nearest_state(c: Contribution) -> int:
     return int(c.idx[np.argmax(c.w)])
 
 
-def stayed(start: Contribution, now: Contribution) -> bool:
-    """A bottom transition cut by ``bottom_cap`` while still in the state it began in (issue 22)."""
-    return nearest_state(now) == nearest_state(start)
-
-
 def _same(a: Contribution, b: Contribution) -> bool:
     if a is b:
         return True
@@ -374,10 +368,7 @@ class LayerGraph:
                 agree[b] = self._agreement(layer, self.prevs[j], a0)
             if learn and self._bottom_tick(j, s0, a0):
                 seg = self.segs[j]
-                if self.p.capped == "undiscounted" and stayed(seg.start, s0):
-                    layer.learn(seg.start, seg.action, s0, remember=False, gamma=1.0)
-                else:
-                    layer.learn(seg.start, seg.action, s0)
+                layer.learn(seg.start, seg.action, s0)
                 self.segs[j] = None
                 if distribute:
                     ev = layer.distribute(s0)

@@ -222,10 +222,8 @@ class Layer:
         """Each module's reward: 1 if its goal is the next situation's nearest representative state -> (M,)."""
         return self.at_goal(s_next.idx[np.argmax(s_next.w)][None])[:, 0].astype(float)
 
-    def learn(self, s: Contribution, a: Contribution, s_next: Contribution, remember: bool = True,
-              gamma: float | None = None) -> None:
-        """Every module learns from one transition (eq. 4.4), vectorised over modules (``gamma``: this
-        transition's discount, the layer's by default)."""
+    def learn(self, s: Contribution, a: Contribution, s_next: Contribution, remember: bool = True) -> None:
+        """Every module learns from one transition (eq. 4.4), vectorised over modules."""
         if remember and self.p.replay > 0:
             self.buffer.add(self.state_keys[s.idx], s.w, self.action_keys[a.idx], a.w,
                             self.state_keys[s_next.idx], s_next.w)
@@ -233,8 +231,7 @@ class Layer:
         if self.n_modules == 0:
             return
         r = self.rewards(s_next)
-        cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma if gamma is None else gamma, terminal=r,
-                  bounds=(0.0, 1.0))
+        cq.update(self.Q, s, a, r, s_next, self.p.alpha, self.p.gamma, terminal=r, bounds=(0.0, 1.0))
         self.V[:, s.idx] = self.Q[:, s.idx, :].max(axis=2)
         self.n_updates += 1
 
