@@ -155,6 +155,23 @@ def test_a_short_seeded_run_writes_the_tables_and_the_shots(tmp_path):
         assert (tmp_path / "r0" / f).is_file()
 
 
+def test_the_steps_in_which_the_strategy_gives_no_action_are_counted_as_the_initial_controllers(tmp_path):
+    """A chain of command that ends without a state (the object out of that camera) gives no action, and the
+    agent's initial controller drives then, even with handover = false: the shooting says so."""
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch5_robot import shoot, task_agent
+    from lab.learn.hierarchy import Decision
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot", ["run.steps=300", "shooting.starts=1", "shooting.max_steps=20"])
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    agent = task_agent(sc, rng)
+    agent.hierarchy.strategy.decide = lambda h: Decision((), (), (), None, False, ())
+    r = shoot(sc, sim, agent, RunContext(tmp_path, progress=False))
+    assert r["in_control_share"] == {"initial controller (no action)": 1.0}
+
+
 # -- growth (5.6.3 (1)) ------------------------------------------------------------------------------------------
 
 
@@ -247,6 +264,7 @@ def test_a_short_growth_run_adds_the_goal_side_with_identical_ball_digests(tmp_p
                           "goal pers.+omni. L3", "ball x goal"]
     assert set(s["modules_per_layer"]["phase_2"]) == set(s["digests"]["before"]) | set(s["added"])
     assert s["ball_reaching"]["after"]["starts"] == 1
+    assert 0.0 <= s["ball_reaching"]["after"]["initial_controller_share"] <= 1.0
 
 
 def test_the_live_growth_adds_the_layers_while_it_runs():

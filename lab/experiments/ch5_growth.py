@@ -124,18 +124,22 @@ def reach(scenario: Scenario, sim: Simulation, agent: Ch5Agent, task: str, ctx: 
                 ball = (float(np.clip(pose.x + pl.min_separation, *pl.ball_x)), ball[1])
             step = sim.reset(robot=pose, ball=ball)
             agent.begin_trial(step)
-            k, ok = 0, False
+            k, ok, none = 0, False, 0
             while k < cfg.max_steps and not step.outcome.done:
                 step = sim.step(agent.act(step))
                 k += 1
+                d = agent.hierarchy.decision
+                none += int(d is None or d.action is None)  # no action: the initial controller drove
                 if agent.just_reached == task:
                     ok = True
                     break
-            rows.append({"test": label, "start": n, "reached": int(ok), "steps": k})
+            rows.append({"test": label, "start": n, "reached": int(ok), "steps": k, "no_action_steps": none})
             bar.update()
     hits = [r["steps"] for r in rows if r["reached"]]
     return {"success_rate": len(hits) / len(rows) if rows else None,
-            "median_steps": float(np.median(hits)) if hits else None, "starts": len(rows), "rows": rows}
+            "median_steps": float(np.median(hits)) if hits else None, "starts": len(rows),
+            "initial_controller_share": round(sum(r["no_action_steps"] for r in rows)
+                                              / max(sum(r["steps"] for r in rows), 1), 4), "rows": rows}
 
 
 def make_agent(scenario: Scenario, rng: np.random.Generator) -> Ch5Agent:

@@ -293,7 +293,9 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
                 path.append((step.snapshot.robot.x, step.snapshot.robot.y))
                 d = agent.hierarchy.decision
                 top = graph.specs[d.command[0]].name if d is not None and d.command else "none"
-                if agent.learned_now["hierarchy"]:
+                if d is None or d.action is None:  # the chain ended without a state: the initial controller drove
+                    who = "initial controller (no action)"
+                elif agent.learned_now["hierarchy"]:
                     who = top
                 else:  # no module could handle the situation: the initial controller, or the strategy's fallback
                     who = "initial controller" if cfg.handover else f"{top} (fallback)"
