@@ -62,8 +62,9 @@ class ShootingConfig:
     ball_ahead: tuple[float, float] = param((0.5, 0.9), "The ball is this far from the robot towards the goal's "
                                             "centre (m): between the robot and the goal.")
     handover: bool = param(False, "Where no module can handle the situation, the initial controller of 5.5.2 "
-                           "acts (true) or the strategy's fallback, the top's nearest module (false: the "
-                           "learned structure only, as the thesis's robot).")
+                           "acts (true) or the strategy's fallback, the top's nearest module (false; where "
+                           "its chain of command ends without a state there is no learned action, and the "
+                           "initial controller drives either way: in_control_share counts those steps).")
     showcase: int = param(-1, "Which start is shown as Figs. 5.20 and 5.21 (-1: the first that scores).",
                           lo=-1)
     ball_every: int = param(3000, "Learning stage: control steps between seeded re-placements of the ball "
