@@ -39,3 +39,25 @@ def test_reaching_again_with_a_strategy_key_gives_the_numbers_of_a_whole_run_wit
         (tmp_path / "plain" / "reach_activations.json").read_text()
     with pytest.raises(UserError, match="changes the exploration"):
         reach_again(tmp_path / "plain", ["learner.gamma=0.7"], tmp_path / "no")
+
+
+def test_the_reaching_reports_the_steps_in_which_the_random_walk_moved_for_want_of_a_learned_action(tmp_path):
+    """Where the strategy gives no action the agent's random walk moves the robot: the summary says how often."""
+    from lab.config import load_scenario
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch4 import _reach, make_agent
+    from lab.learn.hierarchy import Decision
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch4-navigate", ["reach.starts=1", "reach.max_steps=15"])
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    agent = make_agent(sc, rng)
+
+    def none(h):
+        agent.strategy.last = Decision((), (None,) * len(h.layers), (), None, False, ())
+        return agent.strategy.last
+
+    agent.strategy.decide = none
+    r = _reach(sc, sim, agent, RunContext(tmp_path, progress=False))
+    assert r["starts"] == 1 and r["random_walk_share"] == 1.0

@@ -239,11 +239,13 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             agent.begin_trial(step)
             trace: list[dict] = []
             path = [(pose.x, pose.y)]
-            k = 0
+            k = walked = 0
             first = {"state": None, "module": None}  # first step each reading of "reached" held
             while not (step.outcome.done or k >= cfg.max_steps or agent.is_reached(step.percept)):
                 step = sim.step(agent.act(step))
                 k += 1
+                d = agent.strategy.last
+                walked += int(d is None or d.action is None)  # no learned action: the random walk moved
                 for key, hit in agent.reached_now(agent.observe(step.percept)).items():
                     if hit and first[key] is None:
                         first[key] = k
@@ -255,7 +257,8 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             ok = agent.is_reached(step.percept)
             end = step.snapshot.robot
             results.append({"start": n, "x": pose.x, "y": pose.y, "heading_deg": math.degrees(pose.heading),
-                            "reached": int(ok), "steps": k, "state_reached_at": first["state"],
+                            "reached": int(ok), "steps": k, "no_action_steps": walked,
+                            "state_reached_at": first["state"],
                             "module_goal_reached_at": first["module"], "end_x": round(end.x, 4),
                             "end_y": round(end.y, 4), "end_heading_deg": round(math.degrees(end.heading), 2)})
             ctx.event(f"reach start {n}: {'reached' if ok else 'not reached'} after {k} steps")
@@ -276,6 +279,8 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             "end_pose": _end_pose(cfg, [r for r in results if r["reached"]]),
             "median_steps": float(np.median(ok_steps)) if ok_steps else None, "starts": n,
             "reached": len(ok_steps), "criterion": agent.cfg.reached, "readings": readings,
+            "random_walk_share": round(sum(r["no_action_steps"] for r in results)
+                                       / max(sum(r["steps"] for r in results), 1), 4),
             "target_state": agent.describe_state(0, states["state"]),
             "target_module_goal": agent.describe_state(0, states["module"]),
             "paths": paths, "showcase": showcase or []}
