@@ -184,7 +184,8 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
               for layer in agent.h.layers]
     return {"modules_per_layer": modules, "steps": steps, "thesis_modules_per_layer": [40, 15, 4, 1],
             "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
-                                            "readings", "target_state", "target_module_goal", "end_pose")},
+                                            "readings", "target_state", "target_module_goal", "end_pose",
+                                            "random_walk_share")},
             "coverage": cover, "coverage_experienced": cover_experienced, "layers": layers, "events": counts,
             "explore_wall_s": round(explore_s, 2), "reach_wall_s": round(reach_s, 2),
             "learner_file": learner_file_summary(ctx)}
@@ -465,7 +466,7 @@ def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:
     summary = {"scenario": scenario.name, "seed": scenario.run.seed, "learner_file": str(f.path),
                "overrides": changes, "modules_per_layer": agent.modules_per_layer(),
                "reach": {k: reach[k] for k in ("success_rate", "median_steps", "starts", "reached", "criterion",
-                                               "end_pose")}}
+                                               "end_pose", "random_walk_share")}}
     write_json(out / "reach_summary.json", summary)
     write_json(out / "reach_activations.json", reach["showcase"])  # the trace of start [reach] showcase
     return summary
