@@ -267,6 +267,23 @@ def test_a_short_growth_run_adds_the_goal_side_with_identical_ball_digests(tmp_p
     assert 0.0 <= s["ball_reaching"]["after"]["initial_controller_share"] <= 1.0
 
 
+def test_the_growth_reaching_reports_the_share_the_initial_controller_drove(tmp_path):
+    """Where the strategy gives no action the initial controller drives the reaching too: its share is said."""
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch5_growth import make_agent, reach
+    from lab.learn.hierarchy import Decision
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot-growth", ["growth.starts=1", "growth.max_steps=15"])
+    sim = Simulation(sc)
+    (rng,) = seeded(1, 1)
+    agent = make_agent(sc, rng)  # the ball side only
+    agent.walk = agent.grow_at = None
+    agent.hierarchy.strategy.decide = lambda h: Decision((), (), (), None, False, ())
+    r = reach(sc, sim, agent, "ball", RunContext(tmp_path, progress=False), "test")
+    assert r["starts"] == 1 and r["initial_controller_share"] == 1.0
+
+
 def test_the_live_growth_adds_the_layers_while_it_runs():
     from lab.experiments.ch5_growth import make_agent
     from lab.sim import Simulation, seeded

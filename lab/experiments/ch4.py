@@ -245,8 +245,7 @@ def _reach(scenario: Scenario, sim: Simulation, agent: Ch4Agent, ctx: RunContext
             while not (step.outcome.done or k >= cfg.max_steps or agent.is_reached(step.percept)):
                 step = sim.step(agent.act(step))
                 k += 1
-                d = agent.strategy.last
-                walked += int(d is None or d.action is None)  # no learned action: the random walk moved
+                walked += int(agent.walked)  # no learned action: the random walk moved
                 for key, hit in agent.reached_now(agent.observe(step.percept)).items():
                     if hit and first[key] is None:
                         first[key] = k

@@ -128,8 +128,7 @@ def reach(scenario: Scenario, sim: Simulation, agent: Ch5Agent, task: str, ctx: 
             while k < cfg.max_steps and not step.outcome.done:
                 step = sim.step(agent.act(step))
                 k += 1
-                d = agent.hierarchy.decision
-                none += int(d is None or d.action is None)  # no action: the initial controller drove
+                none += int(agent.by_initial)  # no learned action: the initial controller drove
                 if agent.just_reached == task:
                     ok = True
                     break

@@ -294,12 +294,12 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
                 path.append((step.snapshot.robot.x, step.snapshot.robot.y))
                 d = agent.hierarchy.decision
                 top = graph.specs[d.command[0]].name if d is not None and d.command else "none"
-                if d is None or d.action is None:  # the chain ended without a state: the initial controller drove
-                    who = "initial controller (no action)"
-                elif agent.learned_now["hierarchy"]:
+                if agent.learned_now["hierarchy"]:
                     who = top
-                else:  # no module could handle the situation: the initial controller, or the strategy's fallback
-                    who = "initial controller" if cfg.handover else f"{top} (fallback)"
+                elif agent.by_initial:  # no module could handle it (handover), or the chain had no action
+                    who = "initial controller" if cfg.handover else "initial controller (no action)"
+                else:  # no module could handle the situation: the strategy's fallback acted
+                    who = f"{top} (fallback)"
                 control[who] = control.get(who, 0) + 1
                 learned += int(agent.learned_now["hierarchy"])
                 trace.append(_trace(agent, k))

@@ -233,6 +233,7 @@ class Ch4Agent:
         self.last_action: Contribution | None = None
         self._action_key: tuple[float, float] | None = None
         self._control: tuple[int, int] | None = None  # (layer, module id) in control of the task
+        self.walked = False  # the last step's torques were the random walk's while a target was pursued
         self.last_torques = np.zeros(2)
         self.step_count = 0
         self.events: deque[str] = deque(maxlen=50)
@@ -253,6 +254,7 @@ class Ch4Agent:
         self.last_action = None
         self._action_key = None
         self._control = None
+        self.walked = False
         self.h.observe(self.space.contribution(self.obs), None, learn=False)
 
     def act(self, step: Step) -> np.ndarray:
@@ -278,6 +280,7 @@ class Ch4Agent:
             self.strategy.notes.clear()
             if d.action is not None and not (self.epsilon > 0 and self.rng.random() < self.epsilon):
                 torques = np.clip(d.action @ self.torques, -1.0, 1.0)
+        self.walked = pursuing and torques is None  # pursuing a target without a learned action: the walk moves
         if torques is None:
             torques = self.walk.act()
         self.last_torques = np.array(torques, float)

@@ -570,6 +570,7 @@ class Ch5Agent:
         self.new_events: list[ModuleEvent | str] = []
         self._spaces: dict[str, ImageSpace] | None = None
         self.walk = None  # a random walk (lab.learn.ch4.GridWalk) that drives instead of the learners (5.6.2)
+        self.by_initial = False  # the last step's torques were the initial controller's (no learned action)
         self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
         self.grow_at: tuple[int, list[LayerSpec], list[Ch5Task]] | None = None  # live growth (5.6.3 (1))
         self._percept: Percept | None = None
@@ -670,6 +671,7 @@ class Ch5Agent:
                     torques = np.clip(action @ self.torques, -1.0, 1.0)
                 else:
                     self.learned_now[name] = False
+        self.by_initial = torques is None and self.walk is None  # the initial controller chose the torques
         if torques is None:
             key = f"{self.initial_cfg.camera}/{self.object_of(task)}"
             c = self.obs.get(key, Centroid(False, 0, 0, 0))
