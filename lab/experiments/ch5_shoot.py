@@ -18,7 +18,8 @@ Outputs: summary.json (``learners``: ``with_experience``, ``from_scratch``, ``mo
 ``steps_to_follow_90``, ``following_last``, ``success_rate_last100``; ``experience``; ``wall_s``),
 metrics.csv (per trial: each learner's result, steps and following rate), fig5_13_ball_layer.png,
 fig5_14_goal_layer.png (goal state activations in one shot of the learner with experience),
-fig5_15_following.png, success_rate.png.
+fig5_15_following.png, success_rate.png. ``initial_controller``: the initial controller alone on the same
+trials, the reference a learner's success has to beat (it is what they all start from).
 """
 
 from __future__ import annotations
@@ -123,11 +124,15 @@ def reuse_lower_layers(scenario: Scenario, nav: HierarchyLearner, tasks) -> Hier
 
 
 def shoot_run(scenario: Scenario, name: str, drive: str, trials: int, ctx: RunContext, tasks,
-              hierarchy: HierarchyLearner | None = None) -> dict:
-    """One learner drives ``trials`` shooting trials; per-step and per-trial records."""
+              hierarchy: HierarchyLearner | None = None, initial_only: bool = False) -> dict:
+    """One learner drives ``trials`` shooting trials; per-step and per-trial records. ``initial_only``: the
+    initial controller drives every step and nothing learns (the reference the learners are measured
+    against: the same trials, the controller they start from)."""
     sim = Simulation(scenario)
     (rng,) = seeded(sim.seed + 1, 1)
     agent = ch5.make_agent(scenario, rng, drive=drive, shadow=False, hierarchy=hierarchy, tasks=tasks)
+    if initial_only:
+        agent.epsilon, agent.learning = 1.0, False  # every learned action is replaced by the controller's
     learned: list[int] = []
     results: list[dict] = []
     trace: list[dict] = []
@@ -179,6 +184,12 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "monolithic": shoot_run(scenario, "monolithic", "monolithic", trials, ctx, tasks)}
     w = scenario.trace.window
     learners = {n: summarise(r, w, scenario.learner.window) for n, r in runs.items()}
+    ref = shoot_run(scenario, "initial controller", "monolithic", trials, ctx, tasks, initial_only=True)
+    ref_goals = [x["goal"] for x in ref["results"]]
+    reference = {"success_rate_last100": float(np.mean(ref_goals[-w:])),
+                 "success_rate_first100": float(np.mean(ref_goals[:w])), "learned_steps": int(ref["learned"].sum()),
+                 "learner_wall_s": round(ref["wall_s"], 2),
+                 "what": "the initial controller alone on the same trials (no learner acts or learns)"}
     rows = []
     for i in range(trials):
         row: dict[str, Any] = {"trial": i}
@@ -186,6 +197,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             res = r["results"][i]
             row[f"{n}_goal"] = res["goal"]
             row[f"{n}_steps"] = res["steps"]
+        row["initial_controller_goal"] = ref["results"][i]["goal"]
         rows.append(row)
     per_step = {n: following_rates(r["learned"], scenario.learner.window) for n, r in runs.items()}
     for i, row in enumerate(rows):
@@ -195,10 +207,10 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             row[f"{n}_step"] = end
     write_csv(ctx.out / "metrics.csv", rows)
     write_json(ctx.out / "activations.json", runs["with_experience"]["trace"])
-    _figures(scenario, runs, per_step, ctx, w)
+    _figures(scenario, {**runs, "initial_controller": ref}, per_step, ctx, w)
     e, s, m = (learners[n]["steps_to_follow_90"] for n in LEARNERS)
     order = None if None in (e, s, m) else bool(e < s < m)
-    return {"learners": learners, "experience": experience, "trials": trials,
+    return {"learners": learners, "initial_controller": reference, "experience": experience, "trials": trials,
             "ordered_as_fig_5_15": order,
             "targets": {t.name: {k: [round(c.x, 4), round(c.y, 4)] for k, c in t.targets.items()} for t in tasks[0]}}
 
@@ -219,7 +231,8 @@ def _figures(scenario: Scenario, runs: dict, per_step: dict, ctx: RunContext, wi
     for n, r in runs.items():
         g = np.array([x["goal"] for x in r["results"]], float)
         ax.plot(np.arange(1, g.size + 1), following_rates(g, window) * window / np.minimum(
-            np.arange(1, g.size + 1), window), label=n.replace("_", " "))
+            np.arange(1, g.size + 1), window), label=n.replace("_", " "),
+            **({"color": "0.5", "ls": "--", "lw": 0.9} if n == "initial_controller" else {}))
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("trial")
     ax.set_ylabel(f"goals in the last {window} shots")
@@ -239,4 +252,7 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
     out["ordered_as_fig_5_15_seeds"] = orders
     means = [out["learners"][n].get("steps_to_follow_90") for n in LEARNERS]
     out["ordered_as_fig_5_15_means"] = None if None in means else bool(means[0] < means[1] < means[2])
+    ref = [s["initial_controller"]["success_rate_last100"] for s in summaries if "initial_controller" in s]
+    if ref:
+        out["initial_controller"] = {"success_rate_last100": float(np.mean(ref)), "seeds": ref}
     return out
