@@ -150,6 +150,8 @@ def test_a_short_seeded_run_writes_the_tables_and_the_shots(tmp_path):
     assert s["shoot"]["starts"] == 2 and set(s["modules_per_layer"]) >= {"ball pers.", "ball x goal"}
     assert json.dumps(out[0]["table_5_1"]) == json.dumps(out[1]["table_5_1"])  # the same seed, the same numbers
     assert out[0]["shoot"]["results_by_kind"] == out[1]["shoot"]["results_by_kind"]
+    ref = s["initial_controller"]  # the controller alone from the same starts
+    assert ref["starts"] == 2 and ref["learned_steps"] == 0 and ref == out[1]["initial_controller"]
     assert (tmp_path / "r0" / "table_5_1.csv").read_text().splitlines()[0].startswith("level,layer")
     for f in ("fig5_21_sequence.json", "fig5_20_activations.json", "shoot.csv", "learner.npz"):
         assert (tmp_path / "r0" / f).is_file()
@@ -170,6 +172,26 @@ def test_the_steps_in_which_the_strategy_gives_no_action_are_counted_as_the_init
     agent.hierarchy.strategy.decide = lambda h: Decision((), (), (), None, False, ())
     r = shoot(sc, sim, agent, RunContext(tmp_path, progress=False))
     assert r["in_control_share"] == {"initial controller (no action)": 1.0}
+
+
+def test_the_task_stages_reference_is_the_initial_controller_alone_even_where_the_structure_would_act(
+        tmp_path, monkeypatch):
+    """With a strategy that can handle every situation the learned structure drives every step; the reference
+    from the same starts must still be the initial controller's alone."""
+    from lab.experiments.base import RunContext
+    from lab.experiments.ch5_robot import controller_alone, shoot, task_agent
+    from lab.learn.hierarchy import Decision
+    from lab.sim import Simulation, seeded
+
+    sc = load_scenario("ch5-robot", ["run.steps=300", "shooting.starts=1", "shooting.max_steps=20"])
+    (rng,) = seeded(1, 1)
+    agent = task_agent(sc, rng)
+    able = Decision((), (), (), np.eye(len(agent.torques))[0], True, ())  # always able: representative action 0
+    monkeypatch.setattr(TaskStrategy, "decide", lambda self, h: able)
+    r = shoot(sc, Simulation(sc), agent, RunContext(tmp_path, progress=False))
+    assert r["able_share"] == 1.0  # the structure does act here
+    ref = controller_alone(sc, RunContext(tmp_path, progress=False))
+    assert ref["starts"] == 1 and ref["learned_steps"] == 0
 
 
 # -- growth (5.6.3 (1)) ------------------------------------------------------------------------------------------

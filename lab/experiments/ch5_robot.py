@@ -15,7 +15,7 @@ spaces, so the strategy of 5.4 starts at "ball pers. x goal pers." and goes on t
 
 Outputs: summary.json (``table_5_1`` and ``table_5_2`` with their rows and ``total``, ``memory_ratio``,
 ``modules_per_layer``, ``shoot``: ``success_rate``, ``median_steps``, ``starts``, which layer was in control;
-``explore_wall_s``), table_5_1.csv, table_5_2.csv, metrics.csv (modules per layer during the learning stage),
+``initial_controller``: the initial controller alone from the same starts, the reference; ``explore_wall_s``), table_5_1.csv, table_5_2.csv, metrics.csv (modules per layer during the learning stage),
 modules_per_layer.png, shoot.csv, fig5_20_activations.png and .json (goal state and behavior activations of the
 first three levels over one shot), fig5_21_sequence.png and .json (the activated modules and the commands
 sent down), shoot_trajectories.png, learner.npz (the graph after the learning stage).
@@ -333,6 +333,37 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
             "results": results, "paths": paths, "showcase": traces}
 
 
+def controller_alone(scenario: Scenario, ctx: RunContext) -> dict[str, Any]:
+    """The task stage's reference: the initial controller of 5.5.2 alone (turn to the ball, drive forward; no
+    module acts, nothing learns) from the same starts, in a world of its own on the same seed -- what the learned
+    structure, which hands over to this controller, has to do better than."""
+    cfg: ShootingConfig = scenario.shooting
+    sim = Simulation(scenario)
+    (rng,) = seeded(sim.seed + 1, 1)
+    agent = task_agent(scenario, rng)
+    agent.learning, agent.handover, agent.epsilon = False, True, 1.0  # every learned action is replaced
+    todo = list(enumerate(starts(scenario, sim.seed)))
+    if cfg.only != (0, 0):
+        todo = todo[cfg.only[0]:cfg.only[1]]
+    results, learned = [], 0
+    with ctx.bar(len(todo), f"{scenario.name}: the initial controller alone", unit="start") as bar:
+        for _, (pose, ball) in todo:
+            step = sim.reset(robot=pose, ball=ball)
+            agent.begin_trial(step)
+            k = 0
+            while not step.outcome.done and k < cfg.max_steps:
+                step = sim.step(agent.act(step))
+                k += 1
+                learned += int(agent.learned_now["hierarchy"])
+            results.append((step.outcome.result if step.outcome.done else "timeout", k))
+            bar.update()
+    scored = [k for r, k in results if r == "goal"]
+    return {"success_rate": len(scored) / len(results) if results else None, "scored": len(scored),
+            "starts": len(results), "median_steps": float(np.median(scored)) if scored else None,
+            "results_by_kind": {x: sum(1 for r, _ in results if r == x) for x in sorted({r for r, _ in results})},
+            "learned_steps": learned}
+
+
 def _trace(agent: Ch5Agent, k: int) -> dict:
     """One step of a shot: each layer's goal state activations, behavior activations and active module, the
     chain of command (layers from the one in control down to a bottom layer) and the strategy's search."""
@@ -388,6 +419,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
     t1 = time.perf_counter()
     result = shoot(scenario, sim, agent, ctx)
     shoot_s = time.perf_counter() - t1
+    reference = controller_alone(scenario, ctx)
     names = [s.name for s in graph.specs]
     write_csv(ctx.out / "table_5_1.csv", t51["rows"] + [{"level": "", "layer": "total", **t51["total"]}])
     write_csv(ctx.out / "table_5_2.csv", t52["rows"] + [{"level": "", "layer": "total", **t52["total"]}])
@@ -405,6 +437,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "thesis_table_5_1_total": THESIS_TABLE_5_1_TOTAL, "modules_per_layer": modules,
             "thesis_bottom_modules": THESIS_BOTTOM_MODULES,
             "shoot": {k: v for k, v in result.items() if k not in ("results", "paths", "showcase")},
+            "initial_controller": reference,
             "target": {k: [round(c.x, 4), round(c.y, 4)] for k, c in agent.base_tasks[0].targets.items()},
             "learning_events": stage["events"], "balls_placed": stage["balls_placed"],
             "auto_choices": list(graph.auto_choices.values()), "learned_by": stage.get("source", "this run"),
@@ -497,7 +530,8 @@ def aggregate(summaries: list[dict], ctx: RunContext) -> dict:
         for c in s.get("auto_choices", []):
             auto.setdefault(c["layer"], []).append({"seed": s.get("seed"), "compose": c["compose"],
                                                     "statistic": c["statistic"], "p_value": c["p_value"]})
-    return {"success_rate_seeds": shoot_rates,
+    ref = [s["initial_controller"]["success_rate"] for s in summaries if "initial_controller" in s]
+    return {"success_rate_seeds": shoot_rates, "initial_controller_success_rate_seeds": ref,
             "success_rate_mean": float(np.mean([r for r in shoot_rates if r is not None]))
             if any(r is not None for r in shoot_rates) else None,
             "table_5_1_total_memory_seeds": [s["table_5_1"]["total"]["memory"] for s in summaries],
