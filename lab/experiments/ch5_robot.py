@@ -15,7 +15,8 @@ spaces, so the strategy of 5.4 starts at "ball pers. x goal pers." and goes on t
 
 Outputs: summary.json (``table_5_1`` and ``table_5_2`` with their rows and ``total``, ``memory_ratio``,
 ``modules_per_layer``, ``shoot``: ``success_rate``, ``median_steps``, ``starts``, which layer was in control;
-``initial_controller``: the initial controller alone from the same starts, the reference; ``explore_wall_s``), table_5_1.csv, table_5_2.csv, metrics.csv (modules per layer during the learning stage),
+``initial_controller``: the initial controller alone from the same starts, the reference; ``explore_wall_s``),
+table_5_1.csv, table_5_2.csv, metrics.csv (modules per layer during the learning stage),
 modules_per_layer.png, shoot.csv, fig5_20_activations.png and .json (goal state and behavior activations of the
 first three levels over one shot), fig5_21_sequence.png and .json (the activated modules and the commands
 sent down), shoot_trajectories.png, learner.npz (the graph after the learning stage).
