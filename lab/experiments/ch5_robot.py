@@ -270,6 +270,13 @@ def _scalars(agent: Ch5Agent) -> dict:
 # -- the task stage ----------------------------------------------------------------------------------------------
 
 
+def _todo(scenario: Scenario, seed: int) -> list[tuple[int, tuple[Pose, tuple[float, float]]]]:
+    """The task stage's numbered starts, ``[shooting] only`` applied."""
+    todo = list(enumerate(starts(scenario, seed)))
+    only = scenario.shooting.only
+    return todo if only == (0, 0) else todo[only[0]:only[1]]
+
+
 def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext) -> dict[str, Any]:
     """The task stage: from each start, the strategy of 5.4 for the shooting target; the system does not learn."""
     cfg: ShootingConfig = scenario.shooting
@@ -278,9 +285,7 @@ def shoot(scenario: Scenario, sim: Simulation, agent: Ch5Agent, ctx: RunContext)
     graph = agent.hierarchy.graph
     results, paths, traces = [], [], {}
     control_all: dict[str, int] = {}
-    todo = list(enumerate(starts(scenario, sim.seed)))
-    if cfg.only != (0, 0):
-        todo = todo[cfg.only[0]:cfg.only[1]]
+    todo = _todo(scenario, sim.seed)
     partial = ctx.out / "shoot_partial.csv"
     with ctx.bar(len(todo), f"{scenario.name}: shooting", unit="start") as bar:
         for n, (pose, ball) in todo:
@@ -342,10 +347,8 @@ def controller_alone(scenario: Scenario, ctx: RunContext) -> dict[str, Any]:
     sim = Simulation(scenario)
     (rng,) = seeded(sim.seed + 1, 1)
     agent = task_agent(scenario, rng)
-    agent.learning, agent.handover, agent.epsilon = False, True, 1.0  # every learned action is replaced
-    todo = list(enumerate(starts(scenario, sim.seed)))
-    if cfg.only != (0, 0):
-        todo = todo[cfg.only[0]:cfg.only[1]]
+    agent.controller_only = True
+    todo = _todo(scenario, sim.seed)
     results, learned = [], 0
     with ctx.bar(len(todo), f"{scenario.name}: the initial controller alone", unit="start") as bar:
         for _, (pose, ball) in todo:

@@ -132,7 +132,7 @@ def shoot_run(scenario: Scenario, name: str, drive: str, trials: int, ctx: RunCo
     (rng,) = seeded(sim.seed + 1, 1)
     agent = ch5.make_agent(scenario, rng, drive=drive, shadow=False, hierarchy=hierarchy, tasks=tasks)
     if initial_only:
-        agent.epsilon, agent.learning = 1.0, False  # every learned action is replaced by the controller's
+        agent.controller_only = True
     learned: list[int] = []
     results: list[dict] = []
     trace: list[dict] = []
@@ -149,7 +149,7 @@ def shoot_run(scenario: Scenario, name: str, drive: str, trials: int, ctx: RunCo
                 n += 1
                 if drive == "hierarchy":
                     shot.append(ch5._trace(agent, n))
-                if ctx.recorder is not None:
+                if ctx.recorder is not None and not initial_only:
                     ctx.record(step, trial, agent.snapshot())
             agent.end_trial(step)
             results.append({"trial": trial, "result": step.outcome.result, "steps": n,

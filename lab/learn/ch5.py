@@ -572,6 +572,7 @@ class Ch5Agent:
         self.walk = None  # a random walk (lab.learn.ch4.GridWalk) that drives instead of the learners (5.6.2)
         self.by_initial = False  # the last step's torques were the initial controller's (no learned action)
         self.handover = True  # False: the driver's action even where no module can handle (no initial controller)
+        self.controller_only = False  # the initial controller alone: no learner observes, learns or decides
         self.grow_at: tuple[int, list[LayerSpec], list[Ch5Task]] | None = None  # live growth (5.6.3 (1))
         self._percept: Percept | None = None
         self.structure: deque[str] = deque(maxlen=20)  # layers added and auto's choices (the dashboard)
@@ -616,13 +617,18 @@ class Ch5Agent:
 
     # -- the loop's side ------------------------------------------------------------------------------------
     def begin_trial(self, step: Step) -> None:
-        for lr in self.learners.values():
+        learners = self._active_learners()
+        for lr in learners.values():
             lr.begin()
         self.obs = observe_spaces(step.percept, self.keys)
         self.last_action = None
         self._action_key = None
-        for lr in self.learners.values():
+        for lr in learners.values():
             lr.observe(self.obs, None, learn=False)
+
+    def _active_learners(self) -> dict[str, HierarchyLearner | MonolithicLearner]:
+        """The learners that take part in a step: none with ``controller_only`` (the experiments' reference)."""
+        return {} if self.controller_only else self.learners
 
     def act(self, step: Step) -> np.ndarray:
         self._percept = step.percept
@@ -641,7 +647,8 @@ class Ch5Agent:
             self.obs = obs = {**obs, **observe_spaces(self._percept, [k for k in self.keys if k not in obs])} \
                 if self._percept is not None else obs
         n0 = len(self.new_events)  # the growth's events are in self.events already
-        for name, lr in self.learners.items():
+        learners = self._active_learners()
+        for name, lr in learners.items():
             evs = lr.observe(obs, self.last_action, learn=self.learning)
             if name == "hierarchy":
                 self.new_events += evs
@@ -660,7 +667,7 @@ class Ch5Agent:
         torques = None
         if self.walk is not None:  # the learning stage of 5.6.2: random motion, the learners only learn
             torques = self.walk.act()
-        for name, lr in self.learners.items():
+        for name, lr in learners.items():
             if self.walk is not None:
                 break
             action, able = lr.decide(task.name)
