@@ -53,6 +53,37 @@ def test_table_5_1_follows_the_arrays_when_a_module_goes():
     assert t["total"]["memory"] == sum(layer.Q.size for layer in g.layers)
 
 
+def test_the_task_coverage_counts_the_target_visits_and_the_states_its_module_handles():
+    """Per layer with a task module: transitions learned from, those in the module's goal, and the other
+    representative states where its g reaches handle_threshold (0.3) -- by hand on a two-bottom graph."""
+    from lab.learn.graph import Task
+
+    specs = [LayerSpec("ball", space="perspective/ball"), LayerSpec("goal", space="perspective/goal"),
+             LayerSpec("ball x goal", (0, 1), "multiplicative")]
+    g = LayerGraph(specs, [6, 6], 2, P)
+    for b in (0, 1):
+        chain_values(g.layers[b], (0, 5), 6)  # Q = 0.5 ** distance from each goal
+        for m in range(2):
+            g._changed(_event(g, b, m))
+    g.assign_tasks([Task("shoot", {0: Contribution.one(0), 1: Contribution.one(5)})])
+    ball, goal, up = g.layers
+    ball.visits[:] = [3, 1, 0, 0, 2, 4]  # 10 transitions, 3 at the target's state 0
+    goal.visits[:] = [5, 0, 0, 0, 0, 0]  # never at the target (state 5)
+    m = up.module_index(g.task_ids[("shoot", 2)])
+    target = int(up.goals[m])
+    up.visits[:] = 1
+    up.visits[target] = 0  # the product's target state never experienced
+    up.Q[m] = 0.0  # ... so its task module learned nothing
+    up.refresh()
+    cov = {c["layer"]: c for c in g.task_coverage("shoot")}
+    # ball: g = 0.5 ** d from state 0 (the goal excluded): 0.5, 0.25, ... -> 1 state at or above 0.3
+    assert cov["ball"] == {"layer": "ball", "states": 6, "transitions": 10, "target_visits": 3, "handles": 1}
+    assert cov["goal"] == {"layer": "goal", "states": 6, "transitions": 5, "target_visits": 0, "handles": 1}
+    assert cov["ball x goal"] == {"layer": "ball x goal", "states": up.n_states, "transitions": up.n_states - 1,
+                                  "target_visits": 0, "handles": 0}
+    assert g.task_coverage("no such task") == []
+
+
 def test_table_5_2_by_the_thesis_rule_gives_its_numbers():
     t = table_5_2({"ball": [231, 225], "goal": [231, 225]}, 25)
     first = t["rows"][0]
@@ -148,6 +179,10 @@ def test_a_short_seeded_run_writes_the_tables_and_the_shots(tmp_path):
     assert s["table_5_1"]["total"]["memory"] > 0 and len(s["table_5_1"]["rows"]) >= 10
     assert s["table_5_2"]["rows"][0]["states"] == 207936
     assert s["shoot"]["starts"] == 2 and set(s["modules_per_layer"]) >= {"ball pers.", "ball x goal"}
+    cov = {c["layer"]: c for c in s["target_coverage"]}  # what the shooting's task modules learned from
+    assert {"ball pers.", "goal pers.", "ball pers. x goal pers.", "ball x goal"} <= set(cov)
+    assert "ball omni." not in cov  # the target is in the perspective spaces only
+    assert all(0 <= c["target_visits"] <= c["transitions"] for c in cov.values())
     assert json.dumps(out[0]["table_5_1"]) == json.dumps(out[1]["table_5_1"])  # the same seed, the same numbers
     assert out[0]["shoot"]["results_by_kind"] == out[1]["shoot"]["results_by_kind"]
     ref = s["initial_controller"]  # the controller alone from the same starts

@@ -443,6 +443,7 @@ def run(scenario: Scenario, ctx: RunContext) -> dict:
             "shoot": {k: v for k, v in result.items() if k not in ("results", "paths", "showcase")},
             "initial_controller": reference,
             "target": {k: [round(c.x, 4), round(c.y, 4)] for k, c in agent.base_tasks[0].targets.items()},
+            "target_coverage": graph.task_coverage(agent.base_tasks[0].name),
             "learning_events": stage["events"], "balls_placed": stage["balls_placed"],
             "auto_choices": list(graph.auto_choices.values()), "learned_by": stage.get("source", "this run"),
             "explore_wall_s": stage["wall_s"] and round(stage["wall_s"], 2), "shoot_wall_s": round(shoot_s, 2),

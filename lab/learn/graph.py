@@ -650,6 +650,25 @@ class LayerGraph:
         mid = self.task_ids.get((task, k))
         return None if mid is None else self.layers[k].module_index(mid)
 
+    def task_coverage(self, task: str) -> list[dict[str, Any]]:
+        """What the task's modules have learned from, per layer holding one (5.5.1): the learning transitions
+        the layer counted (``Layer.visits``: the nearest state of each), how many of them were in the task
+        module's goal -- 0: the layer never experienced the target, and its task module's values are 0
+        everywhere (eq. 4.4 has no reward to spread) -- and at how many other representative states the task
+        module could handle the situation (g >= ``handle_threshold``, 4.2.6)."""
+        out = []
+        for k, layer in enumerate(self.layers):
+            m = self.task_module(task, k)
+            if m is None or layer.n_states == 0:
+                continue
+            idx = np.arange(layer.n_states)
+            at = layer.at_goal(idx)[m]
+            g = layer.state_activations(idx)[m]
+            out.append({"layer": self.specs[k].name, "states": int(layer.n_states),
+                        "transitions": int(layer.visits.sum()), "target_visits": int(layer.visits[at].sum()),
+                        "handles": int((g[~at] >= self.p.handle_threshold).sum())})
+        return out
+
     def _assign_from(self, k0: int) -> list[ModuleEvent | str]:
         events: list[ModuleEvent | str] = []
         for k in range(k0, len(self.layers)):
