@@ -100,8 +100,9 @@ def coerce(f: dataclasses.Field, typ: Any, value: Any) -> Any:
     return tuple(_check_scalar(v, base, meta.get("lo"), meta.get("hi")) for v in value)
 
 
-def build_section(cls: type, values: Mapping[str, Any], source: str, section: str) -> Any:
-    """Make a section dataclass from a TOML table, naming the source, key and allowed values on error."""
+def build_section(cls: type, values: Mapping[str, Any], source: str, section: str, check: bool = True) -> Any:
+    """Make a section dataclass from a TOML table, naming the source, key and allowed values on error;
+    ``check = False``: each value's own key, type and range only (not the section's cross-key ``check``)."""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
@@ -116,9 +117,9 @@ def build_section(cls: type, values: Mapping[str, Any], source: str, section: st
             raise UserError(f"{source}: [{section}] {key} = {_show(value)}: must be "
                             f"{describe_allowed(f, hints[key])}") from None
     obj = cls(**kwargs)
-    check = getattr(obj, "check", None)
-    if check is not None:
-        problem = check()
+    check_fn = getattr(obj, "check", None) if check else None
+    if check_fn is not None:
+        problem = check_fn()
         if problem:
             raise UserError(f"{source}: [{section}] {problem}")
     return obj
@@ -292,10 +293,16 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
         override_keys = {k for (s, k) in sources if s == section}
         file_part = {k: v for k, v in table.items() if k not in override_keys}
         set_part = {k: v for k, v in table.items() if k in override_keys}
-        build_section(cls, file_part, str(path), section)  # file errors name the file
-        for k, v in set_part.items():  # override errors name the flag
-            build_section(cls, {k: v}, f"--set {section}.{k}", section)
-        built[section] = build_section(cls, table, str(path), section)
+        if not set_part:
+            built[section] = build_section(cls, table, str(path), section)
+            continue
+        # a value's own errors name where it came from; the section's cross-key check (e.g. one max_modules
+        # per layer) runs on the merged table, so that overrides that only agree together are accepted
+        build_section(cls, file_part, str(path), section, check=False)
+        for k, v in set_part.items():
+            build_section(cls, {k: v}, f"--set {section}.{k}", section, check=False)
+        flags = ", ".join(f"--set {section}.{k}" for k in set_part)
+        built[section] = build_section(cls, table, f"{path} with {flags}", section)
     if built["scenario"].kind != meta.kind:
         raise UserError("--set scenario.kind: the experiment kind cannot be overridden")
     return Scenario(path.stem, path, built)

@@ -58,6 +58,23 @@ def test_a_bad_graph_is_refused_on_load_with_one_line(layers, words):
         assert w in msg, msg
 
 
+def test_the_policy_reading_of_actions_is_refused_where_no_layer_reads_one_bottom():
+    """action_reading = "policy" acts only on a clock that reads one bottom layer; Fig. 5.7's graph has none,
+    so the key would change nothing: refused with one line naming it. A graph with such a layer accepts it."""
+    from lab.experiments.ch5 import make_agent
+
+    rng = np.random.default_rng(0)
+    with pytest.raises(UserError) as e:
+        make_agent(load_scenario("ch5-navigate", ["learner.action_reading=policy"]), rng)
+    msg = str(e.value)
+    assert "\n" not in msg and "learner.action_reading = 'policy'" in msg and "'region'" in msg
+    sc = load_scenario("ch5-navigate", ["learner.action_reading=policy", "graph.max_modules=[10, 10, 2, 2]",
+                                        'graph.layers=["ball = perspective/ball", "goal = perspective/goal", '
+                                        '"ball x goal = multiplicative(ball, goal)", "ball L2 = single(ball)"]'])
+    agent = make_agent(sc, rng)
+    assert agent.hierarchy.graph.reads_one_bottom()
+
+
 def test_one_number_of_modules_per_layer():
     with pytest.raises(UserError, match=r"max_modules = \[10, 10\]: give one number per layer \(3 layers\)"):
         load_scenario("ch5-navigate", ["graph.max_modules=[10, 10]"])

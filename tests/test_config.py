@@ -93,6 +93,19 @@ def test_cross_field_check():
         load_scenario("random-walk", ["placement.robot_x=[1.0, 0.0]"])
 
 
+def test_overrides_that_agree_only_together_are_accepted_and_a_cross_key_error_names_them():
+    """A section's cross-key check runs on the merged table: four layers and four module caps, each given by
+    --set, load (each alone would not agree with the file's other key); a disagreement names the flags."""
+    layers = ('graph.layers=["ball = perspective/ball", "goal = perspective/goal", '
+              '"ball x goal = multiplicative(ball, goal)", "ball L2 = single(ball)"]')
+    sc = load_scenario("ch5-navigate", [layers, "graph.max_modules=[10, 10, 2, 3]"])
+    assert [s.max_modules for s in sc.graph.specs()] == [10, 10, 2, 3]
+    with pytest.raises(UserError) as e:
+        load_scenario("ch5-navigate", ["graph.max_modules=[10, 10]"])
+    msg = str(e.value)
+    assert "\n" not in msg and "--set graph.max_modules" in msg and "one number per layer (3 layers)" in msg
+
+
 def test_scenarios_lists_every_file(lab_cmd):
     proc = lab_cmd("scenarios")
     assert proc.returncode == 0

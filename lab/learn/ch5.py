@@ -248,6 +248,10 @@ class HierarchyLearner:
                          auto_samples=cfg.auto_samples, auto_every=cfg.auto_every,
                          auto_threshold=cfg.auto_threshold)
         self.graph = LayerGraph(specs, [self.spaces[b].n for b in sorted(self.spaces)], self.n_actions, params)
+        if params.action_reading == "policy" and not self.graph.reads_one_bottom():
+            raise UserError("learner.action_reading = 'policy': it acts on a layer that reads exactly one bottom "
+                            "layer, and no layer of this graph does (every layer on the bottoms composes "
+                            "several); allowed here: 'region'")
         self.strategy = TaskStrategy(cfg.handle_threshold, cfg.stall_steps, commit=cfg.commit, strict=True,
                                      able_commands=cfg.able_commands, escalate_unable=cfg.escalate_unable,
                                      command_floor=cfg.command_floor, no_return=cfg.no_return)

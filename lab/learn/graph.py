@@ -334,6 +334,12 @@ class LayerGraph:
         s = self.specs[k]
         return 0 if s.bottom else 1 + max(self.level(i) for i in s.inputs)
 
+    def reads_one_bottom(self) -> bool:
+        """Whether some layer's clock reads exactly one bottom layer -- the only place ``action_reading =
+        "policy"`` acts (a layer on one bottom, or layers stacked on a bottom top)."""
+        one = any(len(s.inputs) == 1 and self.specs[s.inputs[0]].bottom for s in self.specs)
+        return one or (self.p.stack and self.specs[self.stack_base()].bottom)
+
     def stack_base(self) -> int:
         """The last declared layer: stacked layers grow above it (4.2.5)."""
         return max(k for k, s in enumerate(self.specs) if s.declared)
