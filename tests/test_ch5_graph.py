@@ -287,3 +287,52 @@ def test_a_capped_bottom_transition_in_its_own_state_is_learned_as_a_discounted_
     v_next = (1 - 0.36) * 0.5  # s' = x 3.36: weight 0.64 on state 3 (V 0.5), 0.36 on state 4 (V 0)
     assert layer.Q[0, 3, 1] == pytest.approx(layer.p.alpha * 0.5 * v_next, rel=1e-6)
     assert layer.Q[0, 3, 0] == 0.5
+
+
+def test_a_layer_that_keeps_its_goals_learns_values_but_is_not_redistributed():
+    """``Layer.keep_goals`` (the reused lower layers of ch5-shoot, ``[experience] keep_goals``): the walk that
+    adds and moves modules on a free layer (4.2.4) changes no goal of a layer that keeps them, while its
+    modules' Q still learn from the same stream; the flag survives save / restore."""
+    specs = [LayerSpec("ball", space="perspective/ball"), LayerSpec("goal", space="perspective/goal"),
+             LayerSpec("ball x goal", (0, 1), "multiplicative")]
+    params = HierarchyParams(bottom=LayerParams(replay=0, min_visits=2, add_min_visits=2),
+                             higher=LayerParams(replay=0, min_visits=1), pattern_floor=0.3, stack=False)
+
+    def walk(g: LayerGraph, n: int) -> None:
+        r, x = np.random.default_rng(5), [3.0, 4.0]
+        for _ in range(n):
+            a = int(r.integers(2))
+            x[0] = float(np.clip(x[0] + (0.4 if a else -0.4) + r.normal(0, 0.1), 0, 7))
+            x[1] = float(np.clip(x[1] + (0.3 if a else -0.3), 0, 7))
+            g.observe_all([_at(x[0]), _at(x[1])], Contribution.one(a))
+
+    tasks = [Task("ball", {0: Contribution.one(7)}), Task("goal", {1: Contribution.one(0)})]
+    free = LayerGraph(specs, [8, 8], 2, params)
+    free.assign_tasks(tasks)
+    kept = LayerGraph(specs, [8, 8], 2, params)
+    kept.assign_tasks(tasks)
+    kept.layers[0].keep_goals = True
+    before = (kept.layers[0].goal_keys.copy(), kept.layers[0].ids.copy(), kept.layers[0].Q.copy())
+    walk(free, 600)
+    walk(kept, 600)
+    assert free.layers[0].n_modules > len(before[1])  # the walk distributes a free layer
+    np.testing.assert_array_equal(kept.layers[0].goal_keys, before[0])
+    np.testing.assert_array_equal(kept.layers[0].ids, before[1])
+    assert not np.array_equal(kept.layers[0].Q, before[2])  # its values learned
+    assert kept.layers[1].n_modules > 1  # the other layers still distribute
+    back = LayerGraph(specs, [8, 8], 2, params)
+    back.restore(kept.save())
+    assert back.layers[0].keep_goals and not back.layers[1].keep_goals
+
+
+def test_ch5_shoot_reuses_the_navigation_layers_with_their_goals_kept_unless_told_otherwise():
+    from lab.experiments import ch5, ch5_shoot
+
+    for value, want in (("true", True), ("false", False)):
+        sc = load_scenario("ch5-shoot", [f"experience.keep_goals={value}"])
+        tasks = ch5.tasks_of(sc)
+        nav = ch5.make_agent(ch5_shoot.navigation_scenario(sc), np.random.default_rng(0), drive="hierarchy",
+                             shadow=False).hierarchy
+        h = ch5_shoot.reuse_lower_layers(sc, nav, tasks[0])
+        assert [h.graph.layers[b].keep_goals for b in h.graph.bottoms] == [want, want]
+        assert not any(h.graph.layers[k].keep_goals for k in range(len(h.graph.layers)) if k not in h.graph.bottoms)

@@ -49,6 +49,9 @@ class ExperienceConfig:
                          "replaced by this run's seed (e.g. runs/ch5-navigate-s0-4/seed-{seed}); empty: make the "
                          "navigation run here first, in this process.")
     steps: int = param(10000, "Control steps of that navigation run, when it is made here (5.5.2).", lo=1)
+    keep_goals: bool = param(True, "The reused lower layers keep their modules' goal states while the shooting "
+                             "is learned (their values go on learning; 5.6.3 (1): the already learned structure "
+                             "is left as it is); false: they self-distribute again (4.2.4) as in the navigation.")
 
 
 @dataclass(frozen=True)
@@ -110,12 +113,14 @@ def loaded(scenario: Scenario) -> tuple[HierarchyLearner, dict]:
 
 
 def reuse_lower_layers(scenario: Scenario, nav: HierarchyLearner, tasks) -> HierarchyLearner:
-    """A layer graph for shooting whose bottom layers are copies of ``nav``'s, its higher layers new."""
+    """A layer graph for shooting whose bottom layers are copies of ``nav``'s, its higher layers new; with
+    ``[experience] keep_goals`` the copies keep their goal states (no 4.2.4 on them) and only learn values."""
     specs = scenario.graph.specs()
     h = HierarchyLearner(scenario.learner, specs, [])
     g = h.graph
     for b in g.bottoms:
         g.layers[b] = Layer.from_state(nav.graph.layers[b].state(), g._params(g.specs[b]))
+        g.layers[b].keep_goals = scenario.experience.keep_goals
     for k, spec in enumerate(g.specs):
         if not spec.bottom:
             g.layers[k] = g._new_layer(k, spec)

@@ -376,7 +376,7 @@ class LayerGraph:
                 seg = self.segs[j]
                 layer.learn(seg.start, seg.action, s0)
                 self.segs[j] = None
-                if distribute:
+                if distribute and not layer.keep_goals:
                     ev = layer.distribute(s0)
                     if ev is not None:
                         events += self._changed(ev)
@@ -489,7 +489,7 @@ class LayerGraph:
         if s is None or a is None or s2 is None:
             return events
         layer.learn(s, a, s2)
-        if distribute:
+        if distribute and not layer.keep_goals:
             ev = layer.distribute(s2)
             if ev is not None:
                 events += self._changed(ev)

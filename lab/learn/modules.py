@@ -149,6 +149,7 @@ class Layer:
         self.goal_part = np.zeros(0, dtype=np.int64)  # -1: the goal is one state; c: a marginal on input c
         self.ids = np.zeros(0, dtype=np.int64)
         self.fixed = np.zeros(0, dtype=bool)  # task modules (5.5.1): never moved or deleted by 4.2.4
+        self.keep_goals = False  # no 4.2.4 on this layer: a reused layer's learned structure stays (5.6.3 (1))
         self.next_id = 0
         self.bottom = index == 0 if bottom is None else bottom  # actions are wheel torques (else lower modules)
         self.buffer = Replay(params.replay, params.replay_width, 4 if self.bottom else 1)
@@ -564,7 +565,7 @@ class Layer:
                 "goal_part": self.goal_part.copy(), "n_parts": self.n_parts, "bottom": self.bottom,
                 "fixed": self.fixed.copy(),
                 "next_id": self.next_id, "n_updates": self.n_updates, "buffer": self.buffer.state(),
-                "visits": self.visits.copy()}
+                "visits": self.visits.copy(), "keep_goals": self.keep_goals}
 
     @classmethod
     def from_state(cls, st: dict[str, Any], params: LayerParams) -> Layer:
@@ -581,5 +582,6 @@ class Layer:
         layer.next_id = int(st["next_id"])
         layer.n_updates = int(st["n_updates"])
         layer.visits = np.array(st["visits"], dtype=np.int64)
+        layer.keep_goals = bool(st.get("keep_goals", False))
         layer.buffer.restore(st["buffer"])
         return layer
