@@ -42,11 +42,13 @@ def test_default_lab_serve_shows_the_state_space_grow_within_a_minute(tmp_path):
             summary.wait_for(timeout=30000)
             first = int(STATES.search(summary.inner_text()).group(1))
             grown = first
-            while time.monotonic() - t0 < 60 and grown <= first:
+            split_shown = False  # a composite state (3.7) can also appear without a split, as data occupy a
+            # new combination of segments: the split is waited for on its own, in the same minute
+            while time.monotonic() - t0 < 60 and (grown <= first or not split_shown):
                 time.sleep(0.5)
                 grown = int(STATES.search(summary.inner_text()).group(1))
+                split_shown = page.get_by_text("split by").count() > 0
             waited = time.monotonic() - t0
-            split_shown = page.get_by_text("split by").count() > 0
             browser.close()
         assert grown > first, f"the Learner tab still showed {first} state(s) after {waited:.0f} s"
         assert split_shown  # the split that made the new state is listed
