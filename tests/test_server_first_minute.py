@@ -42,8 +42,8 @@ def test_default_lab_serve_shows_the_state_space_grow_within_a_minute(tmp_path):
             summary.wait_for(timeout=30000)
             first = int(STATES.search(summary.inner_text()).group(1))
             grown = first
-            split_shown = False  # a composite state (3.7) can also appear without a split, as data occupy a
-            # new combination of segments: the split is waited for on its own, in the same minute
+            split_shown = False  # the split list is its own element, updated apart from the count: read once
+            # at the moment the count changed it raced (failed in 1 CI run of 2); both are polled in the minute
             while time.monotonic() - t0 < 60 and (grown <= first or not split_shown):
                 time.sleep(0.5)
                 grown = int(STATES.search(summary.inner_text()).group(1))
