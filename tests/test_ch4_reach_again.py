@@ -20,7 +20,7 @@ def test_reaching_again_with_a_strategy_key_gives_the_numbers_of_a_whole_run_wit
     plain = lab("run", "ch4-navigate", "--out", "plain", *STEPS, cwd=tmp_path)
     assert plain.returncode == 0, plain.stderr
     keys = ["--set", "learner.able_commands=true", "--set", "learner.escalate_unable=true",
-            "--set", "learner.stall_steps=5"]
+            "--set", "learner.stall_steps=5", "--set", "learner.epsilon=0.2"]
     whole = lab("run", "ch4-navigate", "--out", "whole", *STEPS, *keys, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     again = subprocess.run([sys.executable, "-m", "lab.experiments.ch4", "plain", *keys, "--out", "again"],
@@ -31,7 +31,7 @@ def test_reaching_again_with_a_strategy_key_gives_the_numbers_of_a_whole_run_wit
     w = json.loads((tmp_path / "whole" / "summary.json").read_text())
     assert s["reach"]["reached"] == w["reach"]["reached"] and s["modules_per_layer"] == w["modules_per_layer"]
     assert s["overrides"] == {"learner.able_commands": True, "learner.escalate_unable": True,
-                              "learner.stall_steps": 5}
+                              "learner.stall_steps": 5, "learner.epsilon": 0.2}
     # without overrides: the plain run's own reaching, from its file
     reach_again(tmp_path / "plain", (), tmp_path / "same")
     assert (tmp_path / "same" / "reach.csv").read_text() == (tmp_path / "plain" / "reach.csv").read_text()

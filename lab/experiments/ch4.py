@@ -459,6 +459,8 @@ def reach_again(folder, overrides=(), out=None, progress: bool = False) -> dict:
     (agent_rng,) = seeded(sim.seed + 1, 1)
     agent = make_agent(scenario, agent_rng)
     agent.restore(f.agent)
+    if "learner.epsilon" in changes:  # the file holds the agent's live exploration rate; the override wins
+        agent.epsilon = scenario.learner.epsilon
     restore_simulation(sim, f.world)
     ctx = RunContext(out, progress=progress)
     reach = _reach(scenario, sim, agent, ctx)
